@@ -134,6 +134,10 @@ class SensorModelParams:
     centroids); ``cell``: the value at the endpoint cell's centre (flat across the cell)."""
     unknown_is_far: bool = True
     """Point field: an endpoint in a never-observed cell (log-odds 0) scores the far value."""
+    field_subdivision: int = 4
+    """Point field: raster cells per map cell side. Each raster cell holds the distance from
+    its centre to the wall piece, so an endpoint is placed to resolution / k (1.25 cm at 4);
+    memory is k^2 bytes per map cell."""
 
     sigma_hit: float = 0.025
     """Std (m) of the Gaussian on an endpoint's distance to the nearest obstacle (set by the
@@ -174,6 +178,8 @@ class SensorModelParams:
                "'point' or 'cell'")
         _check(isinstance(self.unknown_is_far, bool), "sensor.unknown_is_far",
                self.unknown_is_far, "true or false")
+        _check(isinstance(self.field_subdivision, int) and 1 <= self.field_subdivision <= 16,
+               "sensor.field_subdivision", self.field_subdivision, "an integer in 1..16")
         _check(_finite(self.sigma_hit) and self.sigma_hit > 0, "sensor.sigma_hit",
                self.sigma_hit, "a positive std in metres")
         for name in ("z_hit", "z_rand"):

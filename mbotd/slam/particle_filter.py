@@ -80,46 +80,61 @@ def _reweight(weights: F64, loglik: F64, scale: float) -> float:
 
 
 @kernel
-def _ess_after(weights: F64, loglik: F64, scale: float, top: float) -> float:
-    """ESS the weights would have after ``_reweight`` with ``scale`` (``top`` = max of
-    log w + scale * loglik is not needed exactly: any shift cancels, it only avoids overflow)."""
-    n = weights.shape[0]
+def _log_ess(logw: F64, loglik: F64, scale: float) -> tuple[float, float]:
+    """log ESS of the weights ``exp(logw + scale * loglik)`` (any normalisation) and its
+    derivative with respect to ``scale``."""
+    n = logw.shape[0]
+    top = -np.inf
+    for i in range(n):
+        v = logw[i] + scale * loglik[i]
+        if v > top:
+            top = v
     s1 = 0.0
     s2 = 0.0
+    t1 = 0.0
+    t2 = 0.0
     for i in range(n):
-        if weights[i] > 0.0:
-            w = math.exp(math.log(weights[i]) + scale * loglik[i] - top)
-            s1 += w
-            s2 += w * w
-    return s1 * s1 / s2
+        if logw[i] > -np.inf:
+            e = math.exp(logw[i] + scale * loglik[i] - top)
+            s1 += e
+            s2 += e * e
+            t1 += e * loglik[i]
+            t2 += e * e * loglik[i]
+    return 2.0 * math.log(s1) - math.log(s2), 2.0 * t1 / s1 - 2.0 * t2 / s2
 
 
 @kernel
 def _tempered_scale(weights: F64, loglik: F64, full: float, min_ess: float) -> float:
-    """The largest scale in (0, full] whose reweighting keeps ESS >= min_ess (bisection)."""
+    """The largest scale in [0, full] whose reweighting keeps ESS >= min_ess.
+
+    ESS falls monotonically as the scale grows; the root of log ESS(s) = log min_ess is found
+    by Newton steps kept inside a shrinking bracket (bisection when a step leaves it), to
+    within 0.1 % of min_ess from above: a handful of passes instead of thirty bisections.
+    """
     n = weights.shape[0]
-    top = -np.inf
+    logw = np.empty(n, dtype=np.float64)
     for i in range(n):
-        if weights[i] > 0.0:
-            v = math.log(weights[i]) + full * loglik[i]
-            if v > top:
-                top = v
-    if _ess_after(weights, loglik, full, top) >= min_ess:
+        logw[i] = math.log(weights[i]) if weights[i] > 0.0 else -np.inf
+    goal = math.log(min_ess)
+    g, dg = _log_ess(logw, loglik, full)
+    if g >= goal:
         return full
     lo = 0.0
     hi = full
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        top = -np.inf
-        for i in range(n):
-            if weights[i] > 0.0:
-                v = math.log(weights[i]) + mid * loglik[i]
-                if v > top:
-                    top = v
-        if _ess_after(weights, loglik, mid, top) >= min_ess:
-            lo = mid
+    x = full
+    for _ in range(60):
+        # Here g = log ESS(x) - goal is known with its slope; x is lo or hi.
+        step = x - (g - goal) / dg if dg < 0.0 else -1.0
+        x = step if lo < step < hi else 0.5 * (lo + hi)
+        g, dg = _log_ess(logw, loglik, x)
+        if g >= goal:
+            lo = x
+            if g - goal < 1e-3:
+                break
         else:
-            hi = mid
+            hi = x
+        if hi - lo <= 1e-12 * full:
+            break
     return lo
 
 

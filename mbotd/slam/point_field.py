@@ -1,4 +1,4 @@
-"""Nearest-point likelihood field: each beam endpoint scored by its exact distance to a wall point.
+"""Nearest-point likelihood field: each beam endpoint scored by its distance to a wall piece.
 
 The cell field (:class:`~mbotd.slam.distance.LikelihoodField`) gives every endpoint in a cell
 the value at the cell's centre. On a 5 cm grid that flattens the likelihood over a whole cell,
@@ -19,12 +19,18 @@ swing between 0 and 2.5 cm, which makes the scan likelihood jagged at the scale 
 
 A refresh finds, for every cell, the nearest occupied cell (exact Euclidean feature transform:
 Felzenszwalb and Huttenlocher's algorithm carrying the argument of the minimum) and stores that
-cell's segment. Scoring an endpoint is one read of the segment stored for the endpoint's cell,
-a point-to-segment squared distance, and one read of a table of
-``log(z_hit * N(d; 0, sigma_hit) + z_rand / max_range)`` indexed by squared distance in steps
-of 1/256 cell^2 (under 0.1 mm at one cell). The segment of the cell nearest to the endpoint's
-cell centre is not always the one nearest to the endpoint; near walls, where it matters, they
-coincide.
+cell's segment. The segment of the cell nearest to the endpoint's cell centre is not always the
+one nearest to the endpoint; near walls, where it matters, they coincide.
+
+Scoring reads a raster, not the segments. Each map cell is split into ``sub`` x ``sub`` raster
+cells (``sensor.field_subdivision``, default 4: 1.25 cm on a 5 cm map), and each raster cell
+holds one byte, the distance from its centre to the map cell's segment in steps of
+max_field_distance / 255 (0.6 mm by default). Scoring an endpoint is then one byte read and one
+read of a 256-entry table of ``log(z_hit * N(d; 0, sigma_hit) + z_rand / max_range)``: as cheap
+per beam as the cell field. Computing the point-to-segment distance per beam instead costs four
+times as much (a long dependent chain per beam that the CPU cannot overlap), for a
+difference of at most half a raster cell's diagonal in where the endpoint lands (0.9 cm). A
+refresh rewrites the raster over the refreshed window, k^2 bytes per map cell.
 
 Unknown space. An endpoint landing in a cell the map has never seen (log-odds exactly 0) scores
 the far value, as if nothing were near, instead of being pulled towards the nearest mapped wall
@@ -53,10 +59,9 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 I8 = npt.NDArray[np.int8]
 U16 = npt.NDArray[np.uint16]
+U8 = npt.NDArray[np.uint8]
 
 _INF = np.inf
-STEPS_PER_CELL2 = 256.0
-"""Table resolution: entries per squared cell of distance."""
 _FAR = np.float32(1e7)
 """Stored point coordinate meaning "no obstacle within the clamp distance" (cell units)."""
 _REFINE_D2 = 8.0
@@ -313,14 +318,41 @@ def _fill_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, c
 
 
 @kernel
-def _score_points(particles: F64, ex: F64, ey: F64, f: F32, origin_x: float, origin_y: float,
-                  inv_res: float, table: F64, out: F64) -> None:
-    hp = f.shape[0]
-    wp = f.shape[1]
-    kmax = float(table.shape[0] - 1)
+def _rasterize(pts: F32, x0: int, y0: int, x1: int, y1: int, sub: int, clamp_cells: float,
+               raster: U8) -> None:
+    """Quantised distance, at the centre of each of the ``sub`` x ``sub`` raster cells of every
+    map cell in the window, to the wall piece ``pts`` holds for that map cell: code
+    ``round(255 d / clamp)``, 255 for the clamp distance or farther (and for the far sentinel).
+    """
+    scale = 255.0 / clamp_cells
+    inv_sub = 1.0 / sub
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            ry = y * sub + 1
+            rx = x * sub + 1
+            if pts[y + 1, x + 1, 0] >= _FAR:
+                for b in range(sub):
+                    for a in range(sub):
+                        raster[ry + b, rx + a] = 255
+                continue
+            for b in range(sub):
+                fy = y + 1 + (b + 0.5) * inv_sub
+                for a in range(sub):
+                    fx = x + 1 + (a + 0.5) * inv_sub
+                    q = math.sqrt(_segment_d2(pts, y + 1, x + 1, fx, fy)) * scale + 0.5
+                    raster[ry + b, rx + a] = 255 if q >= 255.0 else np.uint8(int(q))
+
+
+@kernel
+def _score_raster(particles: F64, ex: F64, ey: F64, raster: U8, origin_x: float,
+                  origin_y: float, inv_res: float, table: F64, out: F64) -> None:
+    """Summed ``table[raster code]`` over the endpoints of each particle. ``inv_res`` is raster
+    cells per metre; coordinates are shifted by +1 into the padded raster, and clamping to its
+    size sends any off-grid endpoint to the far-coded border. No branches: the loop stays tight
+    (one byte and one table read per endpoint, as cheap as the cell field)."""
+    hp, wp = raster.shape
+    flat = raster.ravel()
     m = ex.shape[0]
-    # Cell coordinates shifted by +1 into the padded array; clamping to its size sends any
-    # off-grid endpoint to the far-sentinel border. No branches: the loop stays tight.
     wmax = float(wp - 1)
     hmax = float(hp - 1)
     for i in range(particles.shape[0]):
@@ -332,27 +364,14 @@ def _score_points(particles: F64, ex: F64, ey: F64, f: F32, origin_x: float, ori
         for j in range(m):
             fx = min(max(px + c * ex[j] - s * ey[j], 0.0), wmax)
             fy = min(max(py + s * ex[j] + c * ey[j], 0.0), hmax)
-            ix = int(fx)
-            iy = int(fy)
-            dx = fx - f[iy, ix, 0]
-            dy = fy - f[iy, ix, 1]
-            ux = f[iy, ix, 2]
-            uy = f[iy, ix, 3]
-            t = min(max(dx * ux + dy * uy, f[iy, ix, 4]), f[iy, ix, 5])
-            qx = dx - t * ux
-            qy = dy - t * uy
-            acc += table[int(min((qx * qx + qy * qy) * STEPS_PER_CELL2, kmax))]
+            acc += table[flat[int(fy) * wp + int(fx)]]
         out[i] = acc
 
 
-def point_table(params: SensorModelParams, resolution: float) -> F64:
-    """Endpoint log-likelihood by squared distance: entry k covers [k, k+1) / 256 cells^2 and
-    holds the value at the middle of that interval; the last entry is the clamp (far) value."""
-    clamp_cells = params.max_field_distance / resolution
-    kmax = int(math.ceil(clamp_cells * clamp_cells * STEPS_PER_CELL2))
-    d2 = (np.arange(kmax + 1, dtype=np.float64) + 0.5) / STEPS_PER_CELL2
-    d = np.minimum(np.sqrt(d2), clamp_cells) * resolution
-    d[-1] = params.max_field_distance
+def code_table(params: SensorModelParams) -> F64:
+    """Endpoint log-likelihood by raster code: code k stands for the distance
+    ``k * max_field_distance / 255``; code 255 is the clamp (far) value."""
+    d = np.arange(256, dtype=np.float64) * (params.max_field_distance / 255.0)
     sig = params.sigma_hit
     gauss = np.exp(-0.5 * (d / sig) ** 2) / (math.sqrt(2.0 * math.pi) * sig)
     p = params.z_hit * gauss + params.z_rand / params.max_range
@@ -363,17 +382,25 @@ def point_table(params: SensorModelParams, resolution: float) -> F64:
 
 @dataclass(slots=True, eq=False)
 class PointField:
-    """Nearest wall piece per cell, over a grid's geometry (mutable: refreshed in place).
+    """Nearest wall piece per cell, and the quantised distance raster scored from it, over a
+    grid's geometry (mutable: refreshed in place).
 
     ``pts[y + 1, x + 1]`` holds the segment (``SEG`` floats; the point in padded cell units,
     x / resolution + 1 from the grid origin) of the obstacle cell nearest to cell (x, y), or a
     far sentinel when none lies within the clamp distance or the cell has never been observed
-    (with ``unknown_far``); the one-cell border holds the sentinel, so the kernel clamps any
-    endpoint into the array instead of branching. The unknown rule is applied at refresh time:
+    (with ``unknown_far``). The unknown rule is applied at refresh time:
     :class:`~mbotd.slam.slam.Slam` refreshes after any scan that changed which cells are known.
+
+    ``raster`` splits every map cell into ``sub`` x ``sub`` cells, each holding the code of the
+    distance from its centre to its map cell's wall piece (see :func:`code_table`). Scoring
+    reads one byte per endpoint; the one-cell border holds the far code, so the kernel clamps
+    any endpoint into the array instead of branching.
     """
 
     pts: F32
+    raster: U8
+    sub: int
+    """Raster cells per map cell side."""
     origin_x: float
     origin_y: float
     resolution: float
@@ -381,9 +408,10 @@ class PointField:
     """Value of an endpoint with nothing within the clamp distance, off the grid or unknown."""
     margin_cells: int
     """Clamp distance in cells: an obstacle affects the field only this close."""
+    clamp_cells: float
+    """``max_field_distance`` in map cells: the distance code 255 stands for."""
     table: F64
-    """Log-likelihood by squared distance (``STEPS_PER_CELL2`` entries per cell^2); ``table[0]``
-    is a perfect fit."""
+    """Log-likelihood by raster code (256 entries); ``table[0]`` is a perfect fit."""
     unknown_far: bool
     use_centroids: bool
     segs: F32
@@ -393,13 +421,16 @@ class PointField:
     def empty(cls, grid: OccupancyGrid, params: SensorModelParams,
               use_centroids: bool = True) -> PointField:
         """A field with no obstacles (every endpoint scores ``far_logp``)."""
-        table = point_table(params, grid.resolution)
+        table = code_table(params)
         h, w = grid.log_odds.shape
         pts = np.zeros((h + 2, w + 2, SEG), dtype=np.float32)
         pts[:, :, 0:2] = _FAR
+        sub = int(params.field_subdivision)
+        raster = np.full((h * sub + 2, w * sub + 2), 255, dtype=np.uint8)
         margin = int(math.ceil(params.max_field_distance / grid.resolution)) + 1
-        return cls(pts, float(grid.origin_x), float(grid.origin_y),
-                   float(grid.resolution), float(table[-1]), margin, table,
+        return cls(pts, raster, sub, float(grid.origin_x), float(grid.origin_y),
+                   float(grid.resolution), float(table[-1]), margin,
+                   float(params.max_field_distance / grid.resolution), table,
                    bool(params.unknown_is_far), use_centroids,
                    np.zeros((h, w, SEG), dtype=np.float32))
 
@@ -441,16 +472,26 @@ class PointField:
             use = False
         _fill_segments(grid.log_odds, int(threshold), x0, y0, x1, y1, self.cap_cells2,
                        mx, my, cnt, use, self.unknown_far, self.segs, self.pts)
+        _rasterize(self.pts, x0, y0, x1, y1, self.sub, self.clamp_cells, self.raster)
 
     def score(self, particles: F64, ex: F64, ey: F64, out: F64 | None = None) -> F64:
         """Summed endpoint log-likelihood per particle (``particles`` float64[N, 3])."""
         n = particles.shape[0]
         if out is None:
             out = np.empty(n, dtype=np.float64)
-        _score_points(particles, np.ascontiguousarray(ex, dtype=np.float64),
-                      np.ascontiguousarray(ey, dtype=np.float64), self.pts, self.origin_x,
-                      self.origin_y, 1.0 / self.resolution, self.table, out)
+        _score_raster(particles, np.ascontiguousarray(ex, dtype=np.float64),
+                      np.ascontiguousarray(ey, dtype=np.float64), self.raster, self.origin_x,
+                      self.origin_y, self.sub / self.resolution, self.table, out)
         return out
+
+    def codes(self, x: F64, y: F64) -> npt.NDArray[np.uint8]:
+        """The raster codes the kernel reads for world points (for tests and display)."""
+        fx = (np.asarray(x, dtype=np.float64) - self.origin_x) * (self.sub / self.resolution)
+        fy = (np.asarray(y, dtype=np.float64) - self.origin_y) * (self.sub / self.resolution)
+        hp, wp = self.raster.shape
+        ix = np.clip(fx + 1.0, 0.0, wp - 1.0).astype(np.int64)
+        iy = np.clip(fy + 1.0, 0.0, hp - 1.0).astype(np.int64)
+        return np.asarray(self.raster[iy, ix])
 
     def distance_m(self, x: F64, y: F64) -> F64:
         """Distance (m) from world points to the wall piece the field holds for their cells,

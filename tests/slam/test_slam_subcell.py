@@ -11,7 +11,7 @@ import pytest
 from mbotd.maps import OccupancyGrid
 from mbotd.slam.mapping import Mapper
 from mbotd.slam.params import MappingParams, SensorModelParams
-from mbotd.slam.point_field import STEPS_PER_CELL2, PointField, point_field
+from mbotd.slam.point_field import PointField, point_field
 from mbotd.slam.scan import (
     Pose,
     PoseTrack,
@@ -163,7 +163,9 @@ def test_windowed_refresh_equals_a_full_recompute_as_the_map_grows() -> None:
                       (int(bb[0]), int(bb[1]), int(bb[2]), int(bb[3])), mapper.centroids())
         full = point_field(g, sp, mapper.centroids())
         np.testing.assert_array_equal(field.pts, full.pts)
+        np.testing.assert_array_equal(field.raster, full.raster)
     assert np.any(field.pts[..., 0] < 1e6)
+    assert np.any(field.raster < 255)
 
 
 def test_the_kernel_scores_by_the_fields_distances_and_far_for_unknown_or_off_grid() -> None:
@@ -171,6 +173,8 @@ def test_the_kernel_scores_by_the_fields_distances_and_far_for_unknown_or_off_gr
     g, mapper = _wall_grid(y_wall)
     sp = SensorModelParams()
     f = point_field(g, sp, mapper.centroids())
+    sub = f.sub
+    res = g.resolution / sub
     rng = np.random.default_rng(3)
     ex = rng.uniform(-1.0, 1.0, 60)
     ey = rng.uniform(-0.1, 0.05, 60)
@@ -179,13 +183,24 @@ def test_the_kernel_scores_by_the_fields_distances_and_far_for_unknown_or_off_gr
     for i, (px, py, th) in enumerate(parts):
         wx = px + math.cos(th) * ex - math.sin(th) * ey
         wy = py + math.sin(th) * ex + math.cos(th) * ey
-        d_cells = f.distance_m(wx, wy) / g.resolution
-        k = np.minimum((d_cells ** 2 * STEPS_PER_CELL2).astype(np.int64), len(f.table) - 1)
-        vals = f.table[k]
+        # Expected: the exact segment distance at the centre of the raster cell the endpoint
+        # falls in, coded in steps of max_field_distance / 255.
+        rx = (np.floor((wx - g.origin_x) / res) + 0.5) * res + g.origin_x
+        ry = (np.floor((wy - g.origin_y) / res) + 0.5) * res + g.origin_y
+        d = f.distance_m(rx, ry)
+        code = np.minimum(np.floor(d / sp.max_field_distance * 255 + 0.5), 255).astype(int)
+        vals = f.table[code]
         cx = np.floor(wx / 0.05).astype(int)
         cy = np.floor(wy / 0.05).astype(int)
         vals = np.where(g.log_odds[cy, cx] == 0, f.far_logp, vals)  # never-observed cells
         assert got[i] == pytest.approx(float(vals.sum()), abs=1e-6)
+        # Where the endpoint lands within its raster cell changes its distance by at most half
+        # the raster cell's diagonal.
+        known = g.log_odds[cy, cx] != 0
+        exact = f.distance_m(wx, wy)
+        near = known & (exact < 0.1)
+        assert near.sum() >= 20
+        assert np.all(np.abs(d[near] - exact[near]) <= res * math.sqrt(0.5) + 1e-3)
     assert np.any(g.log_odds[np.floor((y_wall + ey) / 0.05).astype(int), 40] == 0)
     far = f.score(np.array([[50.0, 50.0, 0.0]]), ex, ey)
     assert far[0] == pytest.approx(60 * f.far_logp)
