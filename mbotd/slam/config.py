@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from mbotd.errors import UserError
 from mbotd.slam.params import (
     ActionModelParams,
     FilterParams,
@@ -22,9 +23,13 @@ class SlamConfig:
     enabled: bool = field(default=True, metadata={"help": "run SLAM (else motion drives from "
                                                   "odometry alone)"})
     mode: str = field(default="slam", metadata={"help": "slam: map and localize; localization: "
-                                                "in a given map; mapping: map from odometry "
-                                                "poses", "choices": ("slam", "localization",
-                                                                     "mapping")})
+                                                "in a given map; mapping: map at given poses "
+                                                "(slam.mapping_poses)",
+                                                "choices": ("slam", "localization", "mapping")})
+    mapping_poses: str = field(default="odom", metadata={
+        "help": "in mode = mapping, the poses scans are mapped at: odom, or truth (the "
+        "simulator's sim/true_pose, map frame = world frame; simulator or simulated recording "
+        "only, for testing the mapper)", "choices": ("odom", "truth")})
     map: str = field(default="", metadata={"help": "map to localize in (.map or .yaml), for "
                                            "mode = localization"})
     initial_pose: tuple[float, float, float] = field(
@@ -46,6 +51,14 @@ class SlamConfig:
     action: ActionModelParams = field(default_factory=ActionModelParams)
     sensor: SensorModelParams = field(default_factory=SensorModelParams)
     filter: FilterParams = field(default_factory=FilterParams)
+
+    def __post_init__(self) -> None:
+        # Ground truth stands in for odometry only where no estimate is made from it: elsewhere
+        # the filter would be fed the answer it is meant to find.
+        if self.mapping_poses == "truth" and self.mode != "mapping":
+            raise UserError(f"slam.mapping_poses = 'truth': expected slam.mode = 'mapping', "
+                            f"found {self.mode!r} (ground truth is for mapping only; set "
+                            "slam.mapping_poses = 'odom' before another slam.mode)")
 
     def params(self) -> SlamParams:
         return SlamParams(self.grid, self.mapping, self.action, self.sensor, self.filter)

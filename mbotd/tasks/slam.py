@@ -1,18 +1,28 @@
-"""The SLAM task: each scan, joined with odometry by timestamp, updates the map and the pose.
+"""The SLAM task: each scan, joined with stamped poses by timestamp, updates the map and the pose.
 
-For every scan it takes the odometry poses at the scan's first and last sample times
-(interpolated from the odometry history, waiting briefly for odometry that covers the scan's
-end) and every odometry sample in between, so each beam is placed from the odometry pose at its
-own time (:class:`~mbotd.slam.scan.PoseTrack`), runs the update in the SLAM executor, and
-publishes ``slam/pose`` naming the scan it consumed. The scan queue holds one scan: when an
-update overruns, older scans are dropped and counted (``status/slam`` and the bus drop
-counters), never queued without bound.
+For every scan it takes the poses at the scan's first and last sample times (interpolated from
+the pose history, waiting briefly for poses that cover the scan's end) and every pose sample in
+between, so each beam is placed from the pose at its own time
+(:class:`~mbotd.slam.scan.PoseTrack`), runs the update in the SLAM executor, and publishes
+``slam/pose`` naming the scan it consumed. The scan queue holds one scan: when an update
+overruns, older scans are dropped and counted (``status/slam`` and the bus drop counters),
+never queued without bound.
+
+The poses come from a :class:`PoseSource`: odometry (``odom``) in every mode, or, in mapping
+mode with ``slam.mapping_poses = "truth"``, the simulator's ground truth (``sim/true_pose``:
+the base frame's true world pose, stamped with the physics instant it describes, at 50 Hz).
+Mapping places scans at the given poses as they are, so from ground truth the map frame *is*
+the world frame (``slam.initial_pose`` plays no part), and ``slam/pose`` is the true pose at
+each scan's end. That mode exists to test the mapper apart from odometry and localization;
+only the simulator, or the replay of a simulated recording, publishes ``sim/true_pose``.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,6 +36,47 @@ from mbotd.slam.config import SlamConfig
 if TYPE_CHECKING:
     from mbotd.slam.scan import PoseTrack, StampedPose
     from mbotd.slam.slam import Slam, SlamMode
+
+
+Stamped = tuple[int, float, float, float]
+"""(t ns, x, y, theta): one pose sample as the task keeps it."""
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSource:
+    """Where the poses joined with each scan come from: a topic and how to read its frames."""
+
+    name: str
+    """What ``status/slam`` calls it (``poses``)."""
+    topic: str
+    read: Callable[[m.Frame], Stamped | None]
+    """The frame's stamped pose, or None for a frame of another type."""
+    simulated: bool = False
+    """Only the simulator publishes it (a real robot's run can never provide it)."""
+
+
+def _read_odometry(f: m.Frame) -> Stamped | None:
+    return (f.t, f.x, f.y, f.theta) if isinstance(f, m.Odometry) else None
+
+
+def _read_true_pose(f: m.Frame) -> Stamped | None:
+    return (f.t, f.x, f.y, f.theta) if isinstance(f, m.Pose) else None
+
+
+ODOMETRY = PoseSource("odom", "odom", _read_odometry)
+GROUND_TRUTH = PoseSource("truth", "sim/true_pose", _read_true_pose, simulated=True)
+
+# Scans spanning this long with not a single pose from a simulated source mean it is absent
+# (a replay without it, or no simulator): fail rather than skip every scan in silence.
+TRUTH_GRACE_NS = 2_000_000_000
+
+
+def pose_source(cfg: SlamConfig) -> PoseSource:
+    """The pose source ``cfg`` asks for (ground truth only in mapping mode; the config enforces
+    that too)."""
+    if cfg.mapping_poses == "truth" and cfg.mode == "mapping":
+        return GROUND_TRUTH
+    return ODOMETRY
 
 
 def _mode(name: str) -> SlamMode:
@@ -53,16 +104,23 @@ def build_slam(cfg: SlamConfig, rng: np.random.Generator) -> Slam:
     return Slam(cfg.params(), rng, mode, grid=grid, initial_pose=initial)
 
 
-async def slam_task(ctx: TaskContext) -> None:
+async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
+    """Run SLAM on ``lidar/scan`` joined with ``source`` (default: the one the config asks
+    for)."""
+    from mbotd.errors import UserError
     from mbotd.slam.scan import Scan, StampedPose
 
     cfg: SlamConfig = ctx.config.slam
+    src = pose_source(cfg) if source is None else source
+    if src.simulated and not ctx.config.run.simulate:
+        raise UserError(f"slam.mapping_poses = 'truth' needs the simulator: {src.topic} is "
+                        "published only by a simulated run (run.simulate is false)")
     robot = ctx.config.robot
     bus = ctx.bus
     scans = bus.subscribe("lidar/scan", Policy.FIFO, maxsize=1, name="slam")
-    odom = bus.subscribe("odom", Policy.FIFO, maxsize=1024, name="slam")
+    poses = bus.subscribe(src.topic, Policy.FIFO, maxsize=1024, name="slam")
     history = PoseHistory(4096)
-    samples: deque[tuple[int, float, float, float]] = deque(maxlen=4096)
+    samples: deque[Stamped] = deque(maxlen=4096)
     slam = build_slam(cfg, ctx.rng)
     seq = 0
     map_seq = 0
@@ -74,16 +132,18 @@ async def slam_task(ctx: TaskContext) -> None:
     last_particles_t = -(1 << 62)
     update_ms = 0.0
     wait_ns = int(cfg.odom_wait_s * 1e9)
+    first_scan_t: int | None = None
 
-    def add(f: m.Odometry) -> None:
-        if not samples or f.t > samples[-1][0]:
-            samples.append((f.t, f.x, f.y, f.theta))
-        history.add(f.t, Pose2(f.x, f.y, f.theta))
+    def add(p: Stamped) -> None:
+        if not samples or p[0] > samples[-1][0]:
+            samples.append(p)
+        history.add(p[0], Pose2(p[1], p[2], p[3]))
 
-    def take_odom() -> None:
-        for _, f in odom.drain():
-            assert isinstance(f, m.Odometry)
-            add(f)
+    def take_poses() -> None:
+        for _, f in poses.drain():
+            p = src.read(f)
+            if p is not None:
+                add(p)
 
     while True:
         scan = await scans.get()
@@ -91,13 +151,18 @@ async def slam_task(ctx: TaskContext) -> None:
         if len(scan.times) < 2:
             continue
         t0, t1 = int(scan.times[0]), int(scan.times[-1])
-        take_odom()
+        take_poses()
         deadline = ctx.clock.now_ns() + wait_ns
         while (history.latest is None or history.latest[0] < t1) and ctx.clock.now_ns() < deadline:
-            f = await _next_or_timeout(ctx, odom, deadline)
-            if f is not None:
-                add(f)
+            p = await _next_or_timeout(ctx, poses, src, deadline)
+            if p is not None:
+                add(p)
         if history.latest is None:
+            first_scan_t = t0 if first_scan_t is None else first_scan_t
+            if src.simulated and t1 - first_scan_t >= TRUTH_GRACE_NS:
+                raise UserError(f"slam.mapping_poses = 'truth': no {src.topic} frame during "
+                                f"{(t1 - first_scan_t) / 1e9:.1f} s of scans; only a simulated "
+                                "run or the replay of one (with that topic) provides it")
             continue
         p0 = history.at(t0) or _clamped(history, t0)
         p1 = history.at(t1) or _clamped(history, t1)
@@ -128,6 +193,7 @@ async def slam_task(ctx: TaskContext) -> None:
             particles_seq += 1
         sp = result.spread
         ctx.publish("status/slam", m.Status(t1, updates, "slam", "ok", cfg.mode, {
+            "poses": src.name,
             "updates": updates,
             "skipped_scans": scans.dropped,
             "scan_seq": scan.seq,
@@ -139,9 +205,8 @@ async def slam_task(ctx: TaskContext) -> None:
         }))
 
 
-def scan_track(samples: deque[tuple[int, float, float, float]], start: StampedPose,
-               end: StampedPose) -> PoseTrack:
-    """The odometry track across a scan: ``start``, every sample strictly between, ``end``."""
+def scan_track(samples: deque[Stamped], start: StampedPose, end: StampedPose) -> PoseTrack:
+    """The pose track across a scan: ``start``, every sample strictly between, ``end``."""
     from mbotd.slam.scan import PoseTrack
     from mbotd.slam.scan import StampedPose as Stamped
 
@@ -168,8 +233,8 @@ def _clamped(history: PoseHistory, t: int) -> Pose2 | None:
 
 
 async def _next_or_timeout(
-    ctx: TaskContext, sub: Subscription[m.Frame], deadline_ns: int
-) -> m.Odometry | None:
+    ctx: TaskContext, sub: Subscription[m.Frame], src: PoseSource, deadline_ns: int
+) -> Stamped | None:
     import asyncio
 
     remaining = (deadline_ns - ctx.clock.now_ns()) / 1e9
@@ -179,7 +244,7 @@ async def _next_or_timeout(
         f = await asyncio.wait_for(sub.get(), remaining)
     except TimeoutError:
         return None
-    return f if isinstance(f, m.Odometry) else None
+    return src.read(f)
 
 
 def _particles(t: int, seq: int, slam: Slam, shown: int) -> m.Particles:
