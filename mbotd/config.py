@@ -8,6 +8,7 @@ else ``$MBOTD_CONFIG``, else none: the defaults run the simulator), then ``--set
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import importlib
 import math
@@ -26,6 +27,10 @@ from mbotd.robot import RobotParams
 
 class ConfigError(UserError):
     """A configuration problem; the message names where (file or --set), key, expected, found."""
+
+
+class InvariantError(ConfigError):
+    """A section's own cross-field check failed (each value is fine on its own)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,9 +196,7 @@ def load_config(
             raise ConfigError(f"{where}: cannot read: {e.strerror}") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise ConfigError(f"{where}: not valid TOML: {e}") from None
-    sections = build_sections(data, where)
-    for item in overrides:
-        sections = apply_override(sections, item)
+    sections = apply_overrides(build_sections(data, where), overrides)
     return Config(sections, where)
 
 
@@ -227,8 +230,8 @@ def build_dataclass(cls: type[Any], table: Mapping[str, Any], where: str, prefix
         kwargs[key] = _convert(hints[key], value, f, where, f"{prefix}.{key}")
     try:
         return cls(**kwargs)
-    except (ValueError, TypeError) as e:
-        raise ConfigError(f"{where}: [{prefix}] {e}") from None
+    except (ValueError, TypeError, UserError) as e:
+        raise InvariantError(f"{where}: [{prefix}] {e}") from None
 
 
 def _convert(tp: Any, value: Any, f: dataclasses.Field[Any], where: str, key: str) -> Any:
@@ -309,8 +312,37 @@ def _show(value: Any) -> str:
     return f"{kind} {text}"
 
 
+def apply_overrides(sections: dict[str, Any], items: Sequence[str]) -> dict[str, Any]:
+    """Apply ``section.key=value`` overrides (values read as TOML, else as a bare string).
+
+    Each value is checked as it is applied (key, type, range: the error names its ``--set``);
+    a section's cross-field checks run on the result of all of them, so the order of the
+    overrides does not matter (``--set a=1 --set b=2`` may pass through an invalid a, b pair).
+    """
+    out = dict(sections)
+    pending: dict[str, tuple[dict[str, Any], list[str]]] = {}
+    for item in items:
+        where = f"--set {item}"
+        name, table = _override_table(out, pending, item)
+        try:
+            out[name] = build_dataclass(_section_type(name), table, where, name)
+            pending.pop(name, None)
+        except InvariantError:
+            pending[name] = (table, [*pending.get(name, ({}, []))[1], item])
+    for name, (table, touched) in pending.items():
+        where = ", ".join(f"--set {i}" for i in touched)
+        out[name] = build_dataclass(_section_type(name), table, where, name)
+    return out
+
+
 def apply_override(sections: dict[str, Any], item: str) -> dict[str, Any]:
-    """Apply one ``section.key=value`` (the value is read as TOML, else as a bare string)."""
+    """Apply one ``section.key=value``; see :func:`apply_overrides`."""
+    return apply_overrides(sections, [item])
+
+
+def _override_table(sections: dict[str, Any], pending: dict[str, tuple[dict[str, Any], list[str]]],
+                    item: str) -> tuple[str, dict[str, Any]]:
+    """The section named by ``item`` as a plain table with the override written in."""
     where = f"--set {item}"
     key, eq, raw = item.partition("=")
     if not eq or "." not in key:
@@ -324,16 +356,17 @@ def apply_override(sections: dict[str, Any], item: str) -> dict[str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
-    current = _asdict(sections[parts[0]])
+    if parts[0] in pending:
+        current = copy.deepcopy(pending[parts[0]][0])
+    else:
+        current = _asdict(sections[parts[0]])
     node = current
     for p in parts[1:-1]:
         if not isinstance(node.get(p), dict):
             raise ConfigError(f"{where}: '{key}' is not a key of the config")
         node = node[p]
     node[parts[-1]] = value
-    out = dict(sections)
-    out[parts[0]] = build_dataclass(_section_type(parts[0]), current, where, parts[0])
-    return out
+    return parts[0], current
 
 
 def _attribute_docs(cls: type[Any]) -> dict[str, str]:

@@ -46,11 +46,9 @@ def recorded_config(reader: RecordingReader, opts: ReplayOptions) -> Config:
         sections = build_sections(data, where)
     except UserError:
         raise
-    from mbotd.config import apply_override
+    from mbotd.config import apply_overrides
 
-    for item in opts.overrides:
-        sections = apply_override(sections, item)
-    return Config(sections, where)
+    return Config(apply_overrides(sections, opts.overrides), where)
 
 
 def replay(

@@ -57,8 +57,7 @@ class SlamConfig:
         # the filter would be fed the answer it is meant to find.
         if self.mapping_poses == "truth" and self.mode != "mapping":
             raise UserError(f"slam.mapping_poses = 'truth': expected slam.mode = 'mapping', "
-                            f"found {self.mode!r} (ground truth is for mapping only; set "
-                            "slam.mapping_poses = 'odom' before another slam.mode)")
+                            f"found {self.mode!r} (ground truth is for mapping only)")
 
     def params(self) -> SlamParams:
         return SlamParams(self.grid, self.mapping, self.action, self.sensor, self.filter)

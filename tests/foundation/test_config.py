@@ -78,6 +78,25 @@ def test_set_overrides(tmp_path: Path) -> None:
         load_config(None, ["run.seed=abc"], env={})
 
 
+def test_cross_field_checks_see_all_overrides_whatever_their_order(tmp_path: Path) -> None:
+    # max_field_distance must be >= 3 sigma_hit: raising sigma_hit alone first breaks that.
+    items = ["slam.sensor.sigma_hit=0.06", "slam.sensor.max_field_distance=0.2"]
+    for order in (items, items[::-1]):
+        sp = load_config(None, order, env={}).slam.sensor
+        assert (sp.sigma_hit, sp.max_field_distance) == (0.06, 0.2)
+    # The same for a file's values changed by --set.
+    p = cfg(tmp_path, "[slam]\nmode = 'mapping'\nmapping_poses = 'truth'\n")
+    c = load_config(p, ["slam.mode='slam'", "slam.mapping_poses='odom'"], env={})
+    assert (c.slam.mode, c.slam.mapping_poses) == ("slam", "odom")
+    # A final state that still breaks the check is refused, naming every --set involved.
+    with pytest.raises(ConfigError, match=r"--set slam.sensor.sigma_hit=0.06, --set "
+                                          r"slam.sensor.min_range=0.2: .*max_field_distance"):
+        load_config(None, ["slam.sensor.sigma_hit=0.06", "slam.sensor.min_range=0.2"], env={})
+    # Per-value errors still name the one --set at fault, and nothing later hides them.
+    with pytest.raises(ConfigError, match=r"--set run.seed=x: 'run.seed' must be an integer"):
+        load_config(None, ["slam.sensor.sigma_hit=0.06", "run.seed=x"], env={})
+
+
 def test_every_key_is_documented() -> None:
     rows = describe()
     assert rows and all(help_ for _, _, _, help_ in rows)
