@@ -7,13 +7,16 @@ threaded on the default 20 m x 20 m, 5 cm grid (400 x 400 cells) with a 360-beam
 
 Figures:
 - particle-filter update (predict + weigh + estimate + low-variance resampling, resampling
-  forced every step: the worst case) for 100 ... 5000 particles; median ms;
-- the same sensor model written as plain vectorised NumPy, and the speed ratio;
+  forced every step: the worst case) for 100 ... 5000 particles with the default sensor model
+  (the point field); median ms;
+- the sensor model alone, the same model written as plain vectorised NumPy, and the speed
+  ratio; the same for the cell field, for comparison;
 - Slam.update in localization mode (adds scan preprocessing and the spread; resampling only
   when the ESS asks for it) and in full SLAM mode (adds mapping and the field refresh),
   1000 particles;
 - mapping update per scan (Bresenham over 360 beams), with and without scan preprocessing;
-- likelihood-field refresh: whole grid, and the windowed refresh SLAM does after mapping;
+- field refresh (point and cell): whole grid, and the windowed refresh SLAM does after
+  mapping;
 - first update in a fresh process, cold (empty Numba cache) and warm (cache filled).
 """
 
@@ -39,7 +42,8 @@ from mbotd.slam.distance import LikelihoodField, likelihood_field  # noqa: E402
 from mbotd.slam.mapping import Mapper  # noqa: E402
 from mbotd.slam.params import FilterParams, SensorModelParams, SlamParams  # noqa: E402
 from mbotd.slam.particle_filter import ParticleFilter, particles_around  # noqa: E402
-from mbotd.slam.reference import score_particles_numpy  # noqa: E402
+from mbotd.slam.point_field import PointField, point_field  # noqa: E402
+from mbotd.slam.reference import score_particles_numpy, score_points_numpy  # noqa: E402
 from mbotd.slam.scan import Pose, Scan, StampedPose, scan_geometry, scored_endpoints  # noqa: E402
 from mbotd.slam.sensor_model import score_particles  # noqa: E402
 from mbotd.slam.slam import Slam, SlamMode  # noqa: E402
@@ -79,15 +83,21 @@ def median_ms(fn: object, reps: int, warm: int = 3) -> float:
 
 def bench_filter(grid: OccupancyGrid, scans: list[Scan],
                  poses: list[tuple[StampedPose, StampedPose]], quick: bool) -> dict[str, object]:
+    """The filter update with the default sensor model (point field), then the cell field's
+    sensor model alone for comparison; NumPy versions of each model in the same run."""
     params = SlamParams()
-    field = likelihood_field(grid, params.sensor)
+    pfield = point_field(grid, params.sensor)
+    cfield = likelihood_field(grid, params.sensor)
     geom = scan_geometry(scans[5], *poses[5])
-    ex, ey = scored_endpoints(geom, params.sensor.min_range, params.sensor.max_range, 1)
+    ex, ey = scored_endpoints(geom, params.sensor.min_range, params.sensor.max_range,
+                              params.sensor.beam_stride)
     truth = poses[5][1].pose
-    out: dict[str, object] = {"beams": int(ex.shape[0])}
+    out: dict[str, object] = {"beams": int(ex.shape[0]), "scan_beams": len(scans[5].ranges)}
     pf_ms: dict[str, float] = {}
     np_ms: dict[str, float] = {}
     sens_ms: dict[str, float] = {}
+    cell_ms: dict[str, float] = {}
+    cell_np_ms: dict[str, float] = {}
     for n in (100, 300, 500, 1000, 2000, 5000):
         pf = ParticleFilter(FilterParams(num_particles=n), params.action, params.sensor,
                             np.random.default_rng(1))
@@ -100,7 +110,7 @@ def bench_filter(grid: OccupancyGrid, scans: list[Scan],
             prev = Pose(0.01 * k, 0.0, 0.0)
             cur = Pose(0.01 * (k + 1), 0.0, 0.002)
             pf.predict(prev, cur)
-            pf.weigh(ex, ey, field)
+            pf.weigh(ex, ey, pfield)
             pf.estimate()
             pf.resample()
 
@@ -108,23 +118,29 @@ def bench_filter(grid: OccupancyGrid, scans: list[Scan],
         pf_ms[str(n)] = median_ms(step, reps)
         parts = particles_around(truth, n, 0.05, 0.05, np.random.default_rng(2))
         buf = np.empty(n)
-        sens_ms[str(n)] = median_ms(lambda p=parts, b=buf: score_particles(p, ex, ey, field, b),
+        sens_ms[str(n)] = median_ms(lambda p=parts, b=buf: pfield.score(p, ex, ey, b), reps)
+        cell_ms[str(n)] = median_ms(lambda p=parts, b=buf: score_particles(p, ex, ey, cfield, b),
                                     reps)
         np_reps = max(3, reps // 5)
-        np_ms[str(n)] = median_ms(lambda p=parts: score_particles_numpy(p, ex, ey, field),
+        np_ms[str(n)] = median_ms(lambda p=parts: score_points_numpy(p, ex, ey, pfield),
                                   np_reps, warm=1)
-        print(f"  N={n:5d}: filter update {pf_ms[str(n)]:7.3f} ms   sensor model "
-              f"{sens_ms[str(n)]:7.3f} ms   NumPy sensor model {np_ms[str(n)]:8.3f} ms   "
-              f"(x{np_ms[str(n)] / sens_ms[str(n)]:.1f})")
+        cell_np_ms[str(n)] = median_ms(lambda p=parts: score_particles_numpy(p, ex, ey, cfield),
+                                       np_reps, warm=1)
+        k = str(n)
+        print(f"  N={n:5d}: filter update {pf_ms[k]:7.3f} ms   sensor model {sens_ms[k]:7.3f} ms"
+              f"   NumPy {np_ms[k]:8.3f} ms (x{np_ms[k] / sens_ms[k]:4.1f})   | cell field "
+              f"{cell_ms[k]:7.3f} ms   NumPy {cell_np_ms[k]:8.3f} ms "
+              f"(x{cell_np_ms[k] / cell_ms[k]:.1f})")
     out["pf_update_ms"] = pf_ms
     out["sensor_model_ms"] = sens_ms
     out["numpy_sensor_model_ms"] = np_ms
     out["numpy_over_numba_sensor"] = {k: np_ms[k] / sens_ms[k] for k in sens_ms}
+    out["cell_sensor_model_ms"] = cell_ms
+    out["cell_numpy_sensor_model_ms"] = cell_np_ms
     # Beam subsampling.
     ex2, ey2 = scored_endpoints(geom, params.sensor.min_range, params.sensor.max_range, 2)
     parts = particles_around(truth, 1000, 0.05, 0.05, np.random.default_rng(2))
-    out["sensor_model_1000_stride2_ms"] = median_ms(
-        lambda: score_particles(parts, ex2, ey2, field), 30)
+    out["sensor_model_1000_stride2_ms"] = median_ms(lambda: pfield.score(parts, ex2, ey2), 30)
     print(f"  N= 1000, every 2nd beam: sensor model {out['sensor_model_1000_stride2_ms']:.3f} ms")
     return out
 
@@ -170,18 +186,26 @@ def bench_mapping(grid_truth: OccupancyGrid, scans: list[Scan],
         t_all.append(time.perf_counter() - t0 + t_map[-1])
     out = {"mapping_ms": statistics.median(t_map[3:]) * 1e3,
            "mapping_with_preprocessing_ms": statistics.median(t_all[3:]) * 1e3}
-    field = LikelihoodField.empty(grid, p.sensor)
     thr = p.sensor.obstacle_threshold
-    out["field_refresh_full_ms"] = median_ms(lambda: field.refresh(grid, thr), 15)
     bb = mapper.bbox
     window = (int(bb[0]), int(bb[1]), int(bb[2]), int(bb[3]))
-    out["field_refresh_window_ms"] = median_ms(lambda: field.refresh(grid, thr, window), 15)
     out["field_window_cells"] = float((window[2] - window[0] + 1) * (window[3] - window[1] + 1))
     print(f"  mapping update: {out['mapping_ms']:.3f} ms per scan "
           f"({out['mapping_with_preprocessing_ms']:.3f} ms with scan preprocessing)")
-    print(f"  likelihood field refresh: whole 400x400 grid {out['field_refresh_full_ms']:.3f} ms,"
-          f" mapped window ({window[2] - window[0] + 1}x{window[3] - window[1] + 1} cells + "
-          f"margin) {out['field_refresh_window_ms']:.3f} ms")
+    cent = mapper.centroids()
+    pf = PointField.empty(grid, p.sensor)
+    cf = LikelihoodField.empty(grid, p.sensor)
+    for key, name, full, win in (
+            ("field", "point field (default)", lambda: pf.refresh(grid, thr, None, cent),
+             lambda: pf.refresh(grid, thr, window, cent)),
+            ("cell_field", "cell field", lambda: cf.refresh(grid, thr),
+             lambda: cf.refresh(grid, thr, window))):
+        out[f"{key}_refresh_full_ms"] = median_ms(full, 15)
+        out[f"{key}_refresh_window_ms"] = median_ms(win, 15)
+        print(f"  {name} refresh: whole {grid.width}x{grid.height} grid "
+              f"{out[f'{key}_refresh_full_ms']:.3f} ms, mapped window "
+              f"({window[2] - window[0] + 1}x{window[3] - window[1] + 1} cells + margin) "
+              f"{out[f'{key}_refresh_window_ms']:.3f} ms")
     return out
 
 
@@ -265,8 +289,9 @@ def main() -> int:
     print(f"targets: 1000-particle update {pf['1000']:.3f} ms (<= 2), mapping "
           f"{figures['mapping_ms']:.3f} ms (<= 1), warm first update "
           f"{figures['warm_start_to_second_update_s']:.2f} s from start (<= 2)")
-    figures["sensor_params"] = {"sigma_hit": SensorModelParams().sigma_hit,
-                                "beam_stride": SensorModelParams().beam_stride}
+    sp = SensorModelParams()
+    figures["sensor_params"] = {"field": sp.field, "field_subdivision": sp.field_subdivision,
+                                "sigma_hit": sp.sigma_hit, "beam_stride": sp.beam_stride}
     figures["python"] = sys.version.split()[0]
     print(json.dumps(_rounded(figures), sort_keys=True))
     return 0

@@ -270,10 +270,11 @@ def _cell_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int,
 @kernel
 def _fill_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, cap: float,
                    mean_x: F32, mean_y: F32, count: U16, use_centroids: bool,
-                   unknown_far: bool, segs: F32, out: F32) -> None:
+                   unknown_far: bool, segs: F32, out: F32, changed: U8) -> None:
     """Write, for each cell of the window, the segment of its nearest obstacle cell into the
     padded ``out`` (one-cell border; point coordinates shifted by +1 to match), or the far
-    sentinel: no obstacle within the clamp, or (``unknown_far``) a never-observed cell."""
+    sentinel: no obstacle within the clamp, or (``unknown_far``) a never-observed cell.
+    ``changed[j, i]`` (window-relative) says whether the cell's entry differs from before."""
     _cell_segments(log_odds, thr, x0, y0, x1, y1, mean_x, mean_y, count, use_centroids, segs)
     d2, near_x, near_y = _nearest_window(log_odds, thr, x0, y0, x1, y1, cap)
     ww = x1 - x0
@@ -282,6 +283,7 @@ def _fill_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, c
         for i in range(ww):
             nx = near_x[j, i]
             if nx < 0 or (unknown_far and log_odds[y0 + j, x0 + i] == 0):
+                changed[j, i] = out[y0 + j + 1, x0 + i + 1, 0] != _FAR
                 out[y0 + j + 1, x0 + i + 1, 0] = _FAR
                 out[y0 + j + 1, x0 + i + 1, 1] = _FAR
                 for k in range(2, SEG):
@@ -311,23 +313,28 @@ def _fill_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, c
                             best = dq
                             nx = qx
                             ny = qy
-            out[y0 + j + 1, x0 + i + 1, 0] = segs[ny, nx, 0] + np.float32(1.0)
-            out[y0 + j + 1, x0 + i + 1, 1] = segs[ny, nx, 1] + np.float32(1.0)
-            for k in range(2, SEG):
-                out[y0 + j + 1, x0 + i + 1, k] = segs[ny, nx, k]
+            diff = False
+            for k in range(SEG):
+                v = segs[ny, nx, k] + np.float32(1.0) if k < 2 else segs[ny, nx, k]
+                diff = diff or out[y0 + j + 1, x0 + i + 1, k] != v
+                out[y0 + j + 1, x0 + i + 1, k] = v
+            changed[j, i] = diff
 
 
 @kernel
-def _rasterize(pts: F32, x0: int, y0: int, x1: int, y1: int, sub: int, clamp_cells: float,
-               raster: U8) -> None:
+def _rasterize(pts: F32, x0: int, y0: int, x1: int, y1: int, changed: U8, sub: int,
+               clamp_cells: float, raster: U8) -> None:
     """Quantised distance, at the centre of each of the ``sub`` x ``sub`` raster cells of every
-    map cell in the window, to the wall piece ``pts`` holds for that map cell: code
+    changed map cell in the window, to the wall piece ``pts`` holds for that map cell: code
     ``round(255 d / clamp)``, 255 for the clamp distance or farther (and for the far sentinel).
+    A cell's raster depends on its own ``pts`` entry alone, so unchanged cells keep theirs.
     """
     scale = 255.0 / clamp_cells
     inv_sub = 1.0 / sub
     for y in range(y0, y1):
         for x in range(x0, x1):
+            if not changed[y - y0, x - x0]:
+                continue
             ry = y * sub + 1
             rx = x * sub + 1
             if pts[y + 1, x + 1, 0] >= _FAR:
@@ -470,9 +477,10 @@ class PointField:
             my = mx
             cnt = np.zeros((1, 1), dtype=np.uint16)
             use = False
+        changed = np.empty((y1 - y0, x1 - x0), dtype=np.uint8)
         _fill_segments(grid.log_odds, int(threshold), x0, y0, x1, y1, self.cap_cells2,
-                       mx, my, cnt, use, self.unknown_far, self.segs, self.pts)
-        _rasterize(self.pts, x0, y0, x1, y1, self.sub, self.clamp_cells, self.raster)
+                       mx, my, cnt, use, self.unknown_far, self.segs, self.pts, changed)
+        _rasterize(self.pts, x0, y0, x1, y1, changed, self.sub, self.clamp_cells, self.raster)
 
     def score(self, particles: F64, ex: F64, ey: F64, out: F64 | None = None) -> F64:
         """Summed endpoint log-likelihood per particle (``particles`` float64[N, 3])."""

@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mbotd.slam.distance import LikelihoodField
+from mbotd.slam.point_field import PointField
 
 F64 = npt.NDArray[np.float64]
 
@@ -28,6 +29,24 @@ def score_particles_numpy(particles: F64, ex: F64, ey: F64, field: LikelihoodFie
     inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
     vals = np.where(inside, logp[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)], field.far_logp)
     return np.asarray(vals.astype(np.float64).sum(axis=1))
+
+
+def score_points_numpy(particles: F64, ex: F64, ey: F64, field: PointField) -> F64:
+    """The point field's score: each endpoint's raster cell (``sub`` per map cell side), its
+    distance code, the code's log-likelihood; far off the grid."""
+    res = field.resolution / field.sub
+    codes = field.raster[1:-1, 1:-1]
+    h, w = codes.shape
+    th = particles[:, 2:3]
+    c, s = np.cos(th), np.sin(th)
+    wx = particles[:, 0:1] + c * ex[None, :] - s * ey[None, :]
+    wy = particles[:, 1:2] + s * ex[None, :] + c * ey[None, :]
+    ix = np.floor((wx - field.origin_x) / res).astype(np.int64)
+    iy = np.floor((wy - field.origin_y) / res).astype(np.int64)
+    inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    vals = np.where(inside, field.table[codes[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)]],
+                    field.far_logp)
+    return np.asarray(vals.sum(axis=1))
 
 
 def endpoint_loglik_direct(d_m: F64, sigma_hit: float, z_hit: float, z_rand: float,

@@ -27,7 +27,11 @@ from mbotd.slam.particle_filter import (
     particle_spread,
     particles_uniform_free,
 )
-from mbotd.slam.reference import endpoint_loglik_direct, score_particles_numpy
+from mbotd.slam.reference import (
+    endpoint_loglik_direct,
+    score_particles_numpy,
+    score_points_numpy,
+)
 from mbotd.slam.scan import Pose, StampedPose, compose, relative, scan_geometry, scored_endpoints
 from mbotd.slam.sensor_model import score_particles
 from mbotd.slam.synthetic import UnicyclePath, box_world, simulate_scan
@@ -183,6 +187,24 @@ def test_numba_sensor_model_equals_numpy_reference() -> None:
     ref = score_particles_numpy(parts, ex, ey, field)
     np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-9)
     assert fast[0] == pytest.approx(len(ex) * field.far_logp)
+
+
+@pytest.mark.parametrize("sub", [1, 3, 4])
+def test_point_field_kernel_equals_numpy_reference(sub: int) -> None:
+    from mbotd.slam.point_field import point_field
+
+    ex, ey = _scan_at(Pose(2.0, 1.0, -1.0))
+    field = point_field(WORLD, SensorModelParams(field_subdivision=sub))
+    assert field.raster.shape == (WORLD.height * sub + 2, WORLD.width * sub + 2)
+    rng = np.random.default_rng(6)
+    parts = np.column_stack([rng.uniform(-1, 5, 300), rng.uniform(-1, 4, 300),
+                             rng.uniform(-np.pi, np.pi, 300)])
+    parts[0] = (-50.0, 80.0, 0.0)  # every endpoint far off the grid
+    fast = field.score(parts, ex, ey)
+    ref = score_points_numpy(parts, ex, ey, field)
+    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-9)
+    assert fast[0] == pytest.approx(len(ex) * field.far_logp)
+    assert np.ptp(fast[1:]) > 100.0  # the particles really score differently
 
 
 # ------------------------------------------------------------------ resampling, estimates
