@@ -2,7 +2,10 @@
 
 * ``SLAM``: localize against the map built so far, then integrate the scan at the estimate.
 * ``LOCALIZATION``: localize in a given, fixed map (no mapping).
-* ``MAPPING``: integrate scans at given poses (odometry or ground truth); no particles.
+* ``MAPPING``: integrate scans at given poses (odometry or ground truth); no particles. With
+  an ``initial_pose`` the first given pose is placed there and later ones follow by their
+  differences (odometry, as in SLAM mode); without one they are used as they are (ground
+  truth, already in the world frame).
 
 Poses: the particle filter tracks the robot pose at the end of each scan. Odometry supplies the
 stamped poses at the scan's start and end; only odometry *differences* enter the filter, so the
@@ -112,6 +115,7 @@ class Slam:
         :meth:`update`. SLAM starts all particles exactly there (default the origin: it defines
         the map frame). LOCALIZATION starts a Gaussian cloud around it
         (``params.filter.init_std_*``), or, with ``None``, uniformly over the free cells.
+        MAPPING anchors the first given pose there, or, with ``None``, maps at the given poses.
         """
         self.params = params
         self.mode = mode
@@ -134,6 +138,10 @@ class Slam:
         self._force_sensor = True
         self._estimate = initial_pose if initial_pose is not None else Pose(0.0, 0.0, 0.0)
         self._cluster_mass = 1.0
+        self._anchor = initial_pose
+        """MAPPING: where the first given pose goes (None: the given poses as they are)."""
+        self._mapping_correction: Pose | None = None if initial_pose is not None else \
+            Pose(0.0, 0.0, 0.0)
         if mode is SlamMode.MAPPING:
             return
         if params.sensor.field == "point":
@@ -207,8 +215,14 @@ class Slam:
         odom = pose_end.pose
         if self.mode is SlamMode.MAPPING:
             assert self._mapper is not None
-            flips = self._mapper.update(geom, odom)
-            return SlamResult(int(pose_end.t), odom, Pose(0.0, 0.0, 0.0), _ZERO_SPREAD,
+            if self._mapping_correction is None:
+                assert self._anchor is not None
+                self._mapping_correction = compose(self._anchor, _inverse(odom))
+            corr = self._mapping_correction
+            pose = compose(corr, odom)
+            flips = self._mapper.update(geom, pose)
+            self._estimate = pose
+            return SlamResult(int(pose_end.t), pose, corr, _ZERO_SPREAD,
                               float(self.pf.n), False, False, 0, math.nan, 1.0, True, flips,
                               False)
 

@@ -99,7 +99,9 @@ def build_slam(cfg: SlamConfig, rng: np.random.Generator) -> Slam:
         if not cfg.map:
             raise UserError("slam.mode = 'localization' needs slam.map (a .map or .yaml file)")
         grid = load_map(cfg.map)
-    initial = None if (cfg.mode == "localization" and cfg.global_localization) else \
+    # Ground truth is already in the world frame; odometry is placed at the initial pose.
+    initial = None if ((cfg.mode == "localization" and cfg.global_localization)
+                       or (cfg.mode == "mapping" and cfg.mapping_poses == "truth")) else \
         Pose(*cfg.initial_pose)
     return Slam(cfg.params(), rng, mode, grid=grid, initial_pose=initial)
 

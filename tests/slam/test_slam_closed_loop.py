@@ -139,6 +139,35 @@ def test_mapping_only_with_true_poses_reproduces_the_world() -> None:
     assert slam.grid.log_odds[slam.grid.world_to_cell(3.0, 2.0)[::-1]] < 0
 
 
+def test_mapping_from_odometry_starts_at_the_initial_pose() -> None:
+    """Odometry in its own frame (starting at the origin) is placed so that its first pose is
+    the initial pose, and later poses follow by their differences: the map lines up with the
+    world as well as the poses given as they are."""
+    run = drive(ROOM, loop_path(Pose(1.0, 2.0, 0.0), 1), seed=2, odom_error=False)
+    first = run.truth[0][1].pose
+    # The same motion seen by an odometry that starts at the origin, turned by -0.7 rad.
+    shift = Pose(-0.3, 1.1, -0.7)
+    from mbotd.slam.scan import compose, relative
+
+    def odom(p: StampedPose) -> StampedPose:
+        q = compose(shift, relative(first, p.pose))
+        return StampedPose(p.t, q.x, q.y, q.theta)
+
+    slam = Slam(SlamParams(), np.random.default_rng(0), SlamMode.MAPPING, initial_pose=first)
+    res = [slam.update(scan, odom(a), odom(b))
+           for scan, (a, b) in zip(run.scans, run.truth, strict=True)]
+    for r, (_, b) in zip(res, run.truth, strict=True):
+        assert math.hypot(r.pose.x - b.x, r.pose.y - b.y) < 1e-9
+        assert abs(math.remainder(r.pose.theta - b.theta, 2 * math.pi)) < 1e-9
+    score = map_precision_recall(slam.grid, ROOM)
+    assert score.precision > 0.97 and score.recall > 0.95
+    # Without the anchor the same odometry maps in its own frame: nothing lines up.
+    raw = Slam(SlamParams(), np.random.default_rng(0), SlamMode.MAPPING)
+    for scan, (a, b) in zip(run.scans, run.truth, strict=True):
+        raw.update(scan, odom(a), odom(b))
+    assert map_precision_recall(raw.grid, ROOM).precision < 0.5
+
+
 def test_same_seed_same_bits_different_seed_different_particles(room_run: Run) -> None:
     def go(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[SlamResult]]:
         slam = Slam(SlamParams(filter=FilterParams(num_particles=300)),
