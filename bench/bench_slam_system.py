@@ -6,7 +6,7 @@ ground truth: SLAM's RMS translation and heading error, raw odometry's over the 
 how far it has drifted by the end), and the final map's precision and recall against the world.
 Then the cost of one SLAM update on the seed-0 event-1 scans, point field against cell field.
 
-    python bench/bench_slam_system.py [--seeds 5] [--events 1,2]
+    python bench/bench_slam_system.py [--seeds 5] [--events 1,2] [--set KEY=VALUE ...]
 
 Prints a table, then one JSON line with every figure.
 """
@@ -43,9 +43,10 @@ def frames(path: str) -> dict[str, list[Any]]:
     return out
 
 
-def score_run(event: int, seed: int, directory: str) -> dict[str, Any]:
+def score_run(event: int, seed: int, directory: str,
+              overrides: tuple[str, ...] = ()) -> dict[str, Any]:
     cfg = load_config(None, [f"recording.directory='{directory}'", "log.level='warning'",
-                             f"run.seed={seed}"], env={})
+                             f"run.seed={seed}", *overrides], env={})
     w0 = time.perf_counter()
     s = run_event(cfg, event, out=None)
     wall = time.perf_counter() - w0
@@ -131,13 +132,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--events", default="1,2")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run (as mbotd --set), e.g. "
+                         "slam.sensor.field_subdivision=2")
     args = ap.parse_args()
     events = [int(e) for e in args.events.split(",") if e]
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for ev in events:
             for seed in range(args.seeds):
-                r = score_run(ev, seed, tmp)
+                r = score_run(ev, seed, tmp, tuple(args.overrides))
                 rows.append(r)
                 print(f"event {ev} seed {seed}: SLAM {r['slam_rms_m'] * 100:5.2f} cm RMS "
                       f"(max {r['slam_max_m'] * 100:4.1f}), {r['slam_heading_rms_deg']:4.2f} deg"
@@ -179,7 +183,8 @@ def main() -> int:
               f"refresh {cost['refresh_ms_point']} / {cost['refresh_ms_cell']} ms")
     for r in rows:
         r.pop("recording", None)
-    print(json.dumps({"runs": rows, "summary": summary, "cost": cost}))
+    print(json.dumps({"overrides": args.overrides, "runs": rows, "summary": summary,
+                      "cost": cost}))
     return 0
 
 
