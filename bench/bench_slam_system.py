@@ -36,11 +36,8 @@ from mbotd.events import run_event  # noqa: E402
 from mbotd.recording import RecordingReader  # noqa: E402
 
 
-def frames(path: str) -> dict[str, list[Any]]:
-    out: dict[str, list[Any]] = {}
-    for r in RecordingReader.open(path).records():
-        out.setdefault(r.topic, []).append(r.frame)
-    return out
+def frames(path: str | Path) -> dict[str, list[Any]]:
+    return dict(RecordingReader.open(path).by_topic())
 
 
 def score_run(event: int, seed: int, directory: str,

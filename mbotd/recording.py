@@ -194,6 +194,13 @@ class RecordingReader:
         for r in self.records(**kw):
             yield r.topic, r.frame
 
+    def by_topic(self, **kw: Any) -> dict[str, list[m.Frame]]:
+        """Every frame (filtered as :meth:`records`), grouped by topic in file order."""
+        out: dict[str, list[m.Frame]] = {}
+        for r in self.records(**kw):
+            out.setdefault(r.topic, []).append(r.frame)
+        return out
+
     def _valid_at(self, pos: int) -> bool:
         data = self._data
         if len(data) - pos < _HEAD.size:

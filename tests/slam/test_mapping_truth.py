@@ -39,10 +39,7 @@ def config(directory: Path, *extra: str) -> Config:
 
 
 def frames(path: str | Path) -> dict[str, list[Any]]:
-    out: dict[str, list[Any]] = {}
-    for r in RecordingReader.open(path).records():
-        out.setdefault(r.topic, []).append(r.frame)
-    return out
+    return dict(RecordingReader.open(path).by_topic())
 
 
 @pytest.fixture(scope="module")

@@ -31,10 +31,7 @@ def config(tmp_path: Path, *extra: str) -> Config:
 
 
 def frames(path: str | Path) -> dict[str, list[Any]]:
-    out: dict[str, list[Any]] = {}
-    for r in RecordingReader.open(path).records():
-        out.setdefault(r.topic, []).append(r.frame)
-    return out
+    return dict(RecordingReader.open(path).by_topic())
 
 
 def test_replay_recomputes_the_recorded_slam_poses_bit_for_bit(tmp_path: Path) -> None:
