@@ -193,19 +193,34 @@ def bench_mapping(grid_truth: OccupancyGrid, scans: list[Scan],
     print(f"  mapping update: {out['mapping_ms']:.3f} ms per scan "
           f"({out['mapping_with_preprocessing_ms']:.3f} ms with scan preprocessing)")
     cent = mapper.centroids()
-    pf = PointField.empty(grid, p.sensor)
     cf = LikelihoodField.empty(grid, p.sensor)
-    for key, name, full, win in (
-            ("field", "point field (default)", lambda: pf.refresh(grid, thr, None, cent),
-             lambda: pf.refresh(grid, thr, window, cent)),
-            ("cell_field", "cell field", lambda: cf.refresh(grid, thr),
-             lambda: cf.refresh(grid, thr, window))):
-        out[f"{key}_refresh_full_ms"] = median_ms(full, 15)
+
+    def point_fresh(win: tuple[int, int, int, int] | None) -> None:
+        PointField.empty(grid, p.sensor).refresh(grid, thr, win, cent)
+
+    # The point field rewrites its raster only where a wall piece changed: time it from an
+    # empty field (every piece new, as at the first refresh) and, on the same map again, with
+    # nothing changed.
+    steady = PointField.empty(grid, p.sensor)
+    steady.refresh(grid, thr, window, cent)
+    rows = (
+        ("field", "point field (default), from empty", lambda: point_fresh(None),
+         lambda: point_fresh(window)),
+        ("field_unchanged", "point field, nothing changed", None,
+         lambda: steady.refresh(grid, thr, window, cent)),
+        ("cell_field", "cell field", lambda: cf.refresh(grid, thr),
+         lambda: cf.refresh(grid, thr, window)),
+    )
+    for key, name, full, win in rows:
+        parts = []
+        if full is not None:
+            out[f"{key}_refresh_full_ms"] = median_ms(full, 15)
+            parts.append(f"whole {grid.width}x{grid.height} grid "
+                         f"{out[f'{key}_refresh_full_ms']:.3f} ms")
         out[f"{key}_refresh_window_ms"] = median_ms(win, 15)
-        print(f"  {name} refresh: whole {grid.width}x{grid.height} grid "
-              f"{out[f'{key}_refresh_full_ms']:.3f} ms, mapped window "
-              f"({window[2] - window[0] + 1}x{window[3] - window[1] + 1} cells + margin) "
-              f"{out[f'{key}_refresh_window_ms']:.3f} ms")
+        parts.append(f"mapped window ({window[2] - window[0] + 1}x{window[3] - window[1] + 1} "
+                     f"cells + margin) {out[f'{key}_refresh_window_ms']:.3f} ms")
+        print(f"  {name} refresh: " + ", ".join(parts))
     return out
 
 
