@@ -210,6 +210,36 @@ def test_point_field_kernel_equals_numpy_reference(sub: int) -> None:
 # ------------------------------------------------------------------ resampling, estimates
 
 
+def _ess_of(weights: np.ndarray, loglik: np.ndarray, scale: float) -> float:
+    lw = np.log(weights) + scale * loglik
+    w = np.exp(lw - lw.max())
+    return float(w.sum() ** 2 / (w * w).sum())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_tempered_scale_is_the_largest_that_keeps_the_ess_floor(seed: int) -> None:
+    from mbotd.slam.particle_filter import _tempered_scale
+
+    rng = np.random.default_rng(seed)
+    n = 1000
+    w = rng.random(n) + 0.05
+    w /= w.sum()
+    loglik = -rng.gamma(2.0, 40.0, n)  # summed scan log-likelihoods: wide spread
+    full, floor = 0.3, 100.0
+    assert _ess_of(w, loglik, full) < floor  # tempering is needed
+    s = float(_tempered_scale(w, loglik, full, floor))
+    assert 0.0 < s < full
+    assert _ess_of(w, loglik, s) >= floor
+    assert _ess_of(w, loglik, s) <= floor * 1.0011
+    assert _ess_of(w, loglik, s * 1.002) < floor  # the largest, to 0.2 %
+    # No tempering where the full scale keeps the floor; none possible below the weights' own.
+    assert _tempered_scale(w, loglik * 1e-6, full, floor) == full
+    spiky = np.full(n, 1e-9)
+    spiky[0] = 1.0
+    spiky /= spiky.sum()
+    assert _tempered_scale(spiky, loglik, full, floor) == 0.0
+
+
 def test_low_variance_resampling_keeps_counts_proportional_to_weights() -> None:
     rng = np.random.default_rng(7)
     for n in (10, 97, 1000):
