@@ -184,13 +184,13 @@ async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
         seq += 1
         # In localization mode this is the fixed map localized in (the planner plans on it).
         if t1 - last_map_t >= map_period:
-            last_map_t = t1
+            last_map_t = _next_due(last_map_t, map_period, t1)
             g = slam.grid
             ctx.publish("slam/map", m.GridMap(t1, map_seq, g.log_odds.copy(), float(g.origin_x),
                                               float(g.origin_y), float(g.resolution), scan.seq))
             map_seq += 1
         if particles_period and t1 - last_particles_t >= particles_period:
-            last_particles_t = t1
+            last_particles_t = _next_due(last_particles_t, particles_period, t1)
             ctx.publish("slam/particles", _particles(t1, particles_seq, slam, cfg.particles_shown))
             particles_seq += 1
         sp = result.spread
@@ -221,6 +221,15 @@ def scan_track(samples: deque[Stamped], start: StampedPose, end: StampedPose) ->
         inner.append(Stamped(t, x, y, th))
     inner.reverse()
     return PoseTrack.from_poses([start, *inner, end])
+
+
+def _next_due(last: int, period: int, t: int) -> int:
+    """The slot a throttled publish at scan time ``t`` fills: ``last + period`` while on
+    schedule, so the rate is the configured one on average (taking ``t`` itself would stretch
+    every period to the next whole scan: 1 Hz maps came at 0.92 Hz with 5.5 Hz scans); ``t``
+    after a gap of two periods or more (the first publish, or scans stopped)."""
+    nxt = last + period
+    return nxt if t - nxt < period else t
 
 
 def _clamped(history: PoseHistory, t: int) -> Pose2 | None:

@@ -63,6 +63,15 @@ def test_replay_recomputes_the_recorded_slam_poses_bit_for_bit(tmp_path: Path) -
     if not extra:
         assert report["outputs_identical"] is True and report["poses_identical"] is True
     assert report["ate_translation_rms_m"] is not None and report["ate_translation_rms_m"] < 0.03
+    # slam/map at its configured 1 Hz and slam/particles at 2 Hz, on average over the run
+    # (not stretched to the next whole scan period).
+    scans = recorded["lidar/scan"]
+    span = (scans[-1].times[-1] - scans[0].times[-1]) / 1e9
+    for topic, hz in (("slam/map", 1.0), ("slam/particles", 2.0)):
+        ts = [f.t for f in recorded[topic]]
+        assert len(ts) >= math.floor(span * hz), (topic, len(ts), span)
+        gaps = np.diff(ts) / 1e9
+        assert gaps.min() >= 1 / hz - 0.2 and gaps.max() <= 1 / hz + 0.2, (topic, gaps)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
