@@ -15,7 +15,11 @@ def test_sample_reads_and_replays_with_slam() -> None:
     s = summarize(rec)
     assert s["damage"] == [] and s["duration_s"] > 10
     assert {"lidar/scan", "pico/telemetry", "sim/true_pose", "slam/pose"} <= set(s["topics"])
-    r = replay(RecordingReader.open(SAMPLE), ReplayOptions(slam=True))
+    r = replay(RecordingReader.open(SAMPLE), ReplayOptions(slam=True, check=True))
     assert r["scans"] == s["topics"]["lidar/scan"]["count"]
+    # The shipped sample is recorded by this version: `replay --check` on it must agree. After
+    # a change to what the run computes, record it again: mbotd event --number 1
+    # --set event.laps=1 --set recording.directory="'DIR'", then copy DIR/*.msgpack here.
+    assert r["poses_identical"] is True and r["outputs_identical"] is True, r["mismatches"]
     assert r["ate_translation_rms_m"] is not None and r["ate_translation_rms_m"] < 0.05
     assert r["map_precision"] is not None and r["map_precision"] > 0.9
