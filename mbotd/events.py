@@ -31,7 +31,6 @@ EVENTS = {
     3: ("event3", "explore an unknown maze until the map is complete, then return home"),
     4: ("event4", "kidnapped robot: localize in a known map and leave the maze"),
 }
-AVAILABLE = (1, 2)
 
 
 @dataclass
@@ -309,6 +308,17 @@ def _final(score: Score, watch: _Watch, x: float, y: float, theta: float) -> Non
         score.details["final_map"] = watch.last_map
 
 
+EventTask = Callable[[Score, EventParams, Any, "TextIO | None"], Callable[[TaskContext], Any]]
+"""Builds an event's MAIN task from its score, the ``[event]`` params, the world and the
+progress stream."""
+
+EVENT_TASKS: dict[int, EventTask] = {
+    1: lambda score, params, w, out: event1_task(score, params, Pose2(*w.start), out),
+    2: lambda score, params, w, out: event2_task(score, params, list(w.checkpoints), out),
+}
+AVAILABLE = tuple(sorted(EVENT_TASKS))
+
+
 def event_config(config: Config, number: int, world: str | None) -> tuple[Config, Any]:
     """The config an event runs with: its world, SLAM started at the world's start pose."""
     from mbotd.sim.world import load_world
@@ -344,11 +354,7 @@ def run_event(config: Config, number: int, world: str | None = None,
     cfg, w = event_config(config, number, world)
     params: EventParams = cfg.event
     score = Score(event=number, world=w.name, seed=int(cfg.run.seed))
-    start = Pose2(*w.start)
-    if number == 1:
-        main = event1_task(score, params, start, out)
-    else:
-        main = event2_task(score, params, list(w.checkpoints), out)
+    main = EVENT_TASKS[number](score, params, w, out)
     _progress(out, f"event {number}: {EVENTS[number][1]} (world {w.name}, seed {score.seed})")
     wall0 = stopwatch()
     res = run_graph(cfg, command=f"event{number}", world=w,
