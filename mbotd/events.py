@@ -90,6 +90,21 @@ class EventParams:
     plan_retries: int = field(default=20, metadata={
         "help": "event 2: planning attempts per checkpoint before giving up",
         "range": (1, 1000)})
+    explore_time_limit_s: float = field(default=600.0, metadata={
+        "help": "event 3: exploring and returning home must end by then (a maze takes longer "
+        "than events 1 and 2), s", "range": (1.0, 7200.0)})
+    explore_speed: float = field(default=0.5, metadata={
+        "help": "event 3: path-following speed (motion.cruise_speed for this event), m/s",
+        "range": (0.05, 2.0)})
+    frontier_min_m: float = field(default=0.25, metadata={
+        "help": "event 3: frontiers shorter than this are ignored (unseen specks between "
+        "beams; narrower than the robot's clearance anyway), m", "range": (0.0, 5.0)})
+    frontier_reach_m: float = field(default=0.4, metadata={
+        "help": "event 3: a goal serves a frontier within this distance of it through free "
+        "space, m", "range": (0.05, 5.0)})
+    explore_replan_s: float = field(default=1.0, metadata={
+        "help": "event 3: how often the frontiers are looked at again while driving to one; "
+        "the goal changes when its frontier has been seen, s", "range": (0.1, 60.0)})
 
 
 class _Watch:
@@ -296,6 +311,120 @@ def event2_task(score: Score, params: EventParams, checkpoints: list[tuple[float
     return run
 
 
+class _Frontiers:
+    """The exploration core over the latest SLAM map, as the event task calls it."""
+
+    def __init__(self, params: EventParams, planning: Any) -> None:
+        self.params = params
+        self.planning = planning
+        self.exclude: list[tuple[float, float]] = []
+
+    def look(self, mp: m.GridMap, x: float, y: float) -> tuple[Any, int, Any]:
+        """(goal or None, frontiers found, reach map) on map ``mp`` from the robot at (x, y)."""
+        from mbotd.evaluation import grid_of
+        from mbotd.planning.costmap import CostMap
+        from mbotd.planning.frontiers import exploration_goal, find_frontiers, frontier_reach
+
+        g = grid_of(mp)
+        p = self.params
+        fr = find_frontiers(g.log_odds, g.origin_x, g.origin_y, g.resolution,
+                            min_cells=max(1, int(math.ceil(p.frontier_min_m / g.resolution))))
+        cmap = CostMap.build(g, self.planning)
+        goal = exploration_goal(cmap, (x, y), fr, p.frontier_reach_m, exclude=self.exclude,
+                                exclude_radius_m=0.15)
+        reach = frontier_reach(g.log_odds, fr, p.frontier_reach_m, g.resolution)
+        return goal, len(fr), (g, reach)
+
+    @staticmethod
+    def serves(reach: Any, x: float, y: float) -> bool:
+        """Whether a goal at (x, y) is still within reach of a frontier on that map."""
+        g, owner = reach
+        cx, cy = g.world_to_cell(x, y)
+        return bool(g.in_grid(cx, cy) and owner[cy, cx] >= 0)
+
+
+def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
+                out: TextIO | None) -> Callable[[TaskContext], Any]:
+    """Frontier exploration of an unknown maze until no frontier is left, then home."""
+
+    async def run(ctx: TaskContext) -> Score:
+        watch = _Watch(ctx)
+        await _settle(ctx, watch, params.settle_s)
+        t0 = ctx.clock.now_ns()
+        deadline = t0 + int(params.explore_time_limit_s * 1e9)
+        core = _Frontiers(params, planning)
+        seq = 0
+        legs = 0
+        failed = ""
+        explored = False
+
+        async def look() -> tuple[Any, int, Any]:
+            watch.poll()
+            mp, sp = watch.last_map, watch.slam_pose
+            assert mp is not None and sp is not None
+            return await ctx.clock.run_blocking(ctx.executor, core.look, mp, sp.x, sp.y)
+
+        _progress(out, "event 3: exploring")
+        while ctx.clock.now_ns() < deadline:
+            goal, n_frontiers, _ = await look()
+            if goal is None:
+                explored = True
+                _progress(out, f"  explored at {(ctx.clock.now_ns() - t0) / 1e9:.1f} s "
+                               f"({legs} legs, {n_frontiers} frontiers left unreachable)")
+                break
+            ctx.publish("plan/goal", m.Goal(ctx.clock.now_ns(), seq, goal.x, goal.y, math.nan))
+            legs += 1
+            outcome = "timeout"
+            next_look = ctx.clock.now_ns() + int(params.explore_replan_s * 1e9)
+            while True:
+                outcome = await _wait_arrival(ctx, watch, seq, min(next_look, deadline))
+                if outcome != "timeout" or ctx.clock.now_ns() >= deadline:
+                    break
+                # Still driving: has the frontier this goal serves been seen meanwhile?
+                _, _, reach = await look()
+                if not core.serves(reach, goal.x, goal.y):
+                    outcome = "seen"
+                    break
+                next_look = ctx.clock.now_ns() + int(params.explore_replan_s * 1e9)
+            if outcome == "failed":
+                core.exclude.append((goal.x, goal.y))
+                await ctx.clock.sleep(0.5)
+            elif outcome == "arrived":
+                # Arriving must reveal the frontier; if it is still there, do not come back.
+                await ctx.clock.sleep(0.5)
+                _, _, reach = await look()
+                if core.serves(reach, goal.x, goal.y):
+                    core.exclude.append((goal.x, goal.y))
+            seq += 1
+        result = "timeout"
+        if explored:
+            ctx.publish("plan/goal", m.Goal(ctx.clock.now_ns(), seq, home.x, home.y,
+                                            home.theta))
+            for _attempt in range(params.plan_retries):
+                result = await _wait_arrival(ctx, watch, seq, deadline)
+                if result != "failed":
+                    break
+                await ctx.clock.sleep(0.5)
+                seq += 1
+                ctx.publish("plan/goal", m.Goal(ctx.clock.now_ns(), seq, home.x, home.y,
+                                                home.theta))
+            if result == "arrived":
+                _progress(out, f"  home at {(ctx.clock.now_ns() - t0) / 1e9:.1f} s")
+            else:
+                failed = f"returning home: {result}"
+        else:
+            failed = "exploration not finished in time"
+        score.time_s = round((ctx.clock.now_ns() - t0) / 1e9, 3)
+        score.completed = explored and result == "arrived"
+        score.reason = failed
+        score.details["legs"] = legs
+        score.details["excluded_goals"] = len(core.exclude)
+        _final(score, watch, home.x, home.y, home.theta)
+        return score
+
+    return run
+
+
 def _final(score: Score, watch: _Watch, x: float, y: float, theta: float) -> None:
     watch.poll()
     score.bumps = watch.bumps
@@ -308,13 +437,15 @@ def _final(score: Score, watch: _Watch, x: float, y: float, theta: float) -> Non
         score.details["final_map"] = watch.last_map
 
 
-EventTask = Callable[[Score, EventParams, Any, "TextIO | None"], Callable[[TaskContext], Any]]
-"""Builds an event's MAIN task from its score, the ``[event]`` params, the world and the
-progress stream."""
+EventTask = Callable[[Score, Config, Any, "TextIO | None"], Callable[[TaskContext], Any]]
+"""Builds an event's MAIN task from its score, the event's config, the world and the progress
+stream."""
 
 EVENT_TASKS: dict[int, EventTask] = {
-    1: lambda score, params, w, out: event1_task(score, params, Pose2(*w.start), out),
-    2: lambda score, params, w, out: event2_task(score, params, list(w.checkpoints), out),
+    1: lambda score, cfg, w, out: event1_task(score, cfg.event, Pose2(*w.start), out),
+    2: lambda score, cfg, w, out: event2_task(score, cfg.event, list(w.checkpoints), out),
+    3: lambda score, cfg, w, out: event3_task(score, cfg.event, Pose2(*w.start),
+                                              cfg.planning.params(), out),
 }
 AVAILABLE = tuple(sorted(EVENT_TASKS))
 
@@ -341,6 +472,9 @@ def event_config(config: Config, number: int, world: str | None) -> tuple[Config
     if number == 2:
         motion = dataclasses.replace(cfg.motion, cruise_speed=cfg.event.event2_speed)
         cfg = cfg.replace("motion", motion)
+    if number == 3:
+        motion = dataclasses.replace(cfg.motion, cruise_speed=cfg.event.explore_speed)
+        cfg = cfg.replace("motion", motion)
     return cfg, w
 
 
@@ -352,9 +486,8 @@ def run_event(config: Config, number: int, world: str | None = None,
     from mbotd.graph import run_graph
 
     cfg, w = event_config(config, number, world)
-    params: EventParams = cfg.event
     score = Score(event=number, world=w.name, seed=int(cfg.run.seed))
-    main = EVENT_TASKS[number](score, params, w, out)
+    main = EVENT_TASKS[number](score, cfg, w, out)
     _progress(out, f"event {number}: {EVENTS[number][1]} (world {w.name}, seed {score.seed})")
     wall0 = stopwatch()
     res = run_graph(cfg, command=f"event{number}", world=w,

@@ -1,0 +1,315 @@
+"""Frontiers of an occupancy grid and the exploration goal they give. Functional core: no I/O.
+
+A *frontier cell* is a known-free cell (log-odds below ``free_threshold``) with an unknown cell
+(log-odds exactly 0) among its four neighbours: standing near it, the lidar sees into space the
+map has never seen. Frontier cells connected 8-way form a *frontier*; frontiers smaller than
+``min_cells`` are noise (a single unseen cell between two beams) and are dropped.
+
+The goal is a cell the robot can stand on and reach: allowed by the planner's clearance rule
+(:class:`~mbotd.planning.costmap.CostMap`, whose unknown cells count as obstacles, so every goal
+is reached through known free space), in the robot's connected region, and within ``reach_m``
+of a frontier measured *through free space* (a breadth-first walk over free cells from the
+frontier cells: a cell on the other side of a wall is not "near" the frontier it cannot see).
+Among those goals the one with the cheapest path from the robot wins (a Dijkstra over the
+planner's weights, so the choice agrees with the path the planner will then find); ties go to
+the larger frontier. Nearest-frontier-first is Yamauchi's strategy (*A frontier-based approach
+for autonomous exploration*, CIRA 1997); exploration is done when no frontier gives a goal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from mbotd.planning.costmap import CostMap
+
+__all__ = ["Frontier", "ExplorationGoal", "find_frontiers", "frontier_reach",
+           "exploration_goal"]
+
+I8 = npt.NDArray[np.int8]
+I32 = npt.NDArray[np.int32]
+F64 = npt.NDArray[np.float64]
+B = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class Frontier:
+    """One frontier: its cells (grid x, y) and centroid in world metres."""
+
+    xs: npt.NDArray[np.int32]
+    ys: npt.NDArray[np.int32]
+    centroid: tuple[float, float]
+
+    @property
+    def size(self) -> int:
+        return int(self.xs.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class ExplorationGoal:
+    """Where to go next, the frontier it serves (index into the list given) and the path cost
+    from the robot (metres weighted by the planner's clearance penalty)."""
+
+    x: float
+    y: float
+    frontier: int
+    cost: float
+
+
+@njit(cache=True, nogil=True)
+def _frontier_labels(log_odds: I8, free_threshold: int) -> tuple[I32, int]:
+    """Label frontier cells by 8-connected component (-1 elsewhere); returns (labels, count)."""
+    h, w = log_odds.shape
+    is_f = np.zeros((h, w), dtype=np.bool_)
+    for y in range(h):
+        for x in range(w):
+            if log_odds[y, x] >= free_threshold:
+                continue
+            if ((x > 0 and log_odds[y, x - 1] == 0) or (x + 1 < w and log_odds[y, x + 1] == 0)
+                    or (y > 0 and log_odds[y - 1, x] == 0)
+                    or (y + 1 < h and log_odds[y + 1, x] == 0)):
+                is_f[y, x] = True
+    labels = np.full((h, w), -1, dtype=np.int32)
+    stack = np.empty(h * w, dtype=np.int64)
+    count = 0
+    for y0 in range(h):
+        for x0 in range(w):
+            if not is_f[y0, x0] or labels[y0, x0] >= 0:
+                continue
+            labels[y0, x0] = count
+            stack[0] = y0 * w + x0
+            top = 1
+            while top > 0:
+                top -= 1
+                c = stack[top]
+                cy = c // w
+                cx = c - cy * w
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        nx = cx + dx
+                        ny = cy + dy
+                        if (0 <= nx < w and 0 <= ny < h and is_f[ny, nx]
+                                and labels[ny, nx] < 0):
+                            labels[ny, nx] = count
+                            stack[top] = ny * w + nx
+                            top += 1
+            count += 1
+    return labels, count
+
+
+@njit(cache=True, nogil=True)
+def _reach(log_odds: I8, free_threshold: int, labels: I32, keep: B, steps: int) -> I32:
+    """For every free cell within ``steps`` 4-connected moves through free cells of a kept
+    frontier's cells: the label of the nearest such frontier (-1 elsewhere)."""
+    h, w = log_odds.shape
+    owner = np.full((h, w), -1, dtype=np.int32)
+    queue = np.empty(h * w, dtype=np.int64)
+    depth = np.zeros((h, w), dtype=np.int32)
+    head = 0
+    tail = 0
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            if lab >= 0 and keep[lab]:
+                owner[y, x] = lab
+                queue[tail] = y * w + x
+                tail += 1
+    while head < tail:
+        c = queue[head]
+        head += 1
+        cy = c // w
+        cx = c - cy * w
+        d = depth[cy, cx]
+        if d >= steps:
+            continue
+        for k in range(4):
+            nx = cx + (1 if k == 0 else -1 if k == 1 else 0)
+            ny = cy + (1 if k == 2 else -1 if k == 3 else 0)
+            if (0 <= nx < w and 0 <= ny < h and owner[ny, nx] < 0
+                    and log_odds[ny, nx] < free_threshold):
+                owner[ny, nx] = owner[cy, cx]
+                depth[ny, nx] = d + 1
+                queue[tail] = ny * w + nx
+                tail += 1
+    return owner
+
+
+@njit(cache=True, nogil=True)
+def _dijkstra(weights: F64, sx: int, sy: int) -> F64:
+    """Path cost (cells, step length times the entered cell's weight) from (sx, sy) to every
+    cell over allowed cells, 8-connected; a diagonal step needs both cells beside it allowed
+    (the planner's rule). Binary heap with lazy deletion."""
+    h, w = weights.shape
+    n = h * w
+    cost = np.full(n, np.inf)
+    wf = weights.ravel()
+    start = sy * w + sx
+    cost[start] = 0.0
+    cap = 8 * n + 1
+    hk = np.empty(cap, dtype=np.float64)
+    hn = np.empty(cap, dtype=np.int64)
+    size = 1
+    hk[0] = 0.0
+    hn[0] = start
+    diag = math.sqrt(2.0)
+    while size > 0:
+        key = hk[0]
+        c = hn[0]
+        size -= 1
+        if size > 0:
+            lk = hk[size]
+            ln = hn[size]
+            i = 0
+            while True:
+                ch = 2 * i + 1
+                if ch >= size:
+                    break
+                if ch + 1 < size and hk[ch + 1] < hk[ch]:
+                    ch += 1
+                if hk[ch] < lk:
+                    hk[i] = hk[ch]
+                    hn[i] = hn[ch]
+                    i = ch
+                else:
+                    break
+            hk[i] = lk
+            hn[i] = ln
+        if key > cost[c]:
+            continue
+        cy = c // w
+        cx = c - cy * w
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                if dx == 0 and dy == 0:
+                    continue
+                nx = cx + dx
+                ny = cy + dy
+                if nx < 0 or ny < 0 or nx >= w or ny >= h:
+                    continue
+                nc = ny * w + nx
+                if wf[nc] == np.inf:
+                    continue
+                step = 1.0
+                if dx != 0 and dy != 0:
+                    if wf[cy * w + nx] == np.inf or wf[ny * w + cx] == np.inf:
+                        continue
+                    step = diag
+                nk = key + step * wf[nc]
+                if nk < cost[nc] and size < cap:
+                    cost[nc] = nk
+                    i = size
+                    size += 1
+                    while i > 0:
+                        up = (i - 1) >> 1
+                        if hk[up] > nk:
+                            hk[i] = hk[up]
+                            hn[i] = hn[up]
+                            i = up
+                        else:
+                            break
+                    hk[i] = nk
+                    hn[i] = nc
+    return cost.reshape(h, w)
+
+
+def find_frontiers(log_odds: I8, origin_x: float, origin_y: float, resolution: float,
+                   free_threshold: int = 0, min_cells: int = 1) -> list[Frontier]:
+    """The frontiers of a grid with at least ``min_cells`` cells, largest first."""
+    labels, count = _frontier_labels(np.ascontiguousarray(log_odds, dtype=np.int8),
+                                     int(free_threshold))
+    out: list[Frontier] = []
+    if count == 0:
+        return out
+    ys, xs = np.nonzero(labels >= 0)
+    lab = labels[ys, xs]
+    order = np.argsort(lab, kind="stable")
+    ys, xs, lab = ys[order], xs[order], lab[order]
+    bounds = np.searchsorted(lab, np.arange(count + 1))
+    for k in range(count):
+        a, b = int(bounds[k]), int(bounds[k + 1])
+        if b - a < min_cells:
+            continue
+        fx = xs[a:b].astype(np.int32)
+        fy = ys[a:b].astype(np.int32)
+        cx = origin_x + (float(fx.mean()) + 0.5) * resolution
+        cy = origin_y + (float(fy.mean()) + 0.5) * resolution
+        out.append(Frontier(fx, fy, (cx, cy)))
+    out.sort(key=lambda f: (-f.size, f.centroid))
+    return out
+
+
+def frontier_reach(log_odds: I8, frontiers: list[Frontier], reach_m: float, resolution: float,
+                   free_threshold: int = 0) -> I32:
+    """For every free cell within ``reach_m`` of a frontier through free space (4-connected
+    steps), the index of the nearest frontier in ``frontiers``; -1 elsewhere."""
+    lo = np.ascontiguousarray(log_odds, dtype=np.int8)
+    labels = np.full(lo.shape, -1, dtype=np.int32)
+    for k, f in enumerate(frontiers):
+        labels[f.ys, f.xs] = k
+    keep = np.ones(max(1, len(frontiers)), dtype=np.bool_)
+    steps = max(1, int(math.ceil(reach_m / resolution)))
+    return _reach(lo, int(free_threshold), labels, keep, steps)
+
+
+def _robot_cell(cmap: CostMap, x: float, y: float) -> tuple[int, int] | None:
+    """The robot's cell, or the nearest allowed cell within half a metre when the robot stands
+    inside the clearance band (the planner escapes from there)."""
+    g = cmap.grid
+    cx, cy = g.world_to_cell(x, y)
+    h, w = cmap.weights.shape
+    if not (0 <= cx < w and 0 <= cy < h):
+        return None
+    if math.isfinite(cmap.weights[cy, cx]):
+        return cx, cy
+    r = max(1, int(math.ceil(0.5 / g.resolution)))
+    y0, y1 = max(0, cy - r), min(h, cy + r + 1)
+    x0, x1 = max(0, cx - r), min(w, cx + r + 1)
+    ok = np.isfinite(cmap.weights[y0:y1, x0:x1])
+    if not ok.any():
+        return None
+    jj, ii = np.nonzero(ok)
+    d = (jj + y0 - cy) ** 2 + (ii + x0 - cx) ** 2
+    k = int(np.argmin(d))
+    return int(ii[k] + x0), int(jj[k] + y0)
+
+
+def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[Frontier],
+                     reach_m: float, free_threshold: int = 0,
+                     exclude: list[tuple[float, float]] | None = None,
+                     exclude_radius_m: float = 0.0) -> ExplorationGoal | None:
+    """The cheapest goal serving any of ``frontiers`` (see the module docstring), or None
+    when none can be reached: exploration is then complete.
+
+    ``exclude``: goals given before that led nowhere (the planner failed, or arriving did not
+    shrink the frontier); cells within ``exclude_radius_m`` of one are not chosen again.
+    """
+    if not frontiers:
+        return None
+    g = cmap.grid
+    start = _robot_cell(cmap, robot[0], robot[1])
+    if start is None:
+        return None
+    h, w = cmap.weights.shape
+    owner = frontier_reach(g.log_odds, frontiers, reach_m, g.resolution, free_threshold)
+    cost = _dijkstra(np.ascontiguousarray(cmap.weights, dtype=np.float64), start[0], start[1])
+    cand = (owner >= 0) & np.isfinite(cost)
+    if exclude:
+        yy, xx = np.mgrid[0:h, 0:w]
+        wx = g.origin_x + (xx + 0.5) * g.resolution
+        wy = g.origin_y + (yy + 0.5) * g.resolution
+        for ex, ey in exclude:
+            cand &= (wx - ex) ** 2 + (wy - ey) ** 2 > exclude_radius_m ** 2
+    if not cand.any():
+        return None
+    ys, xs = np.nonzero(cand)
+    c = cost[ys, xs]
+    sizes = np.array([f.size for f in frontiers])[owner[ys, xs]]
+    # Cheapest first, then the larger frontier, then the lower cell index (deterministic).
+    k = int(np.lexsort((ys * w + xs, -sizes, c))[0])
+    x, y = g.cell_to_world(int(xs[k]), int(ys[k]))
+    return ExplorationGoal(float(x), float(y), int(owner[ys[k], xs[k]]),
+                           float(c[k]) * g.resolution)
