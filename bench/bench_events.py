@@ -1,6 +1,6 @@
 """Botlab events 1, 2 and 3 in the simulator over several seeds: their figures.
 
-    python bench/bench_events.py [--seeds 0 1 2 3 4] [--events 1 2 3]
+    python bench/bench_events.py [--seeds 0 1 2 3 4] [--events 1 2 3] [--set KEY=VALUE ...]
 
 Prints one row per run (time, wall time and speed-up, bumps, final error, map precision and
 recall) and a JSON line with every row. Runs under the virtual clock, as `mbotd event` does.
@@ -21,13 +21,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--events", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run (as mbotd --set)")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for n in args.events:
             for seed in args.seeds:
                 cfg = load_config(None, [f"recording.directory='{d}'", f"run.seed={seed}",
-                                         "log.level='error'"], env={})
+                                         "log.level='error'", *args.overrides], env={})
                 s = run_event(cfg, n, out=None)
                 row = {k: getattr(s, k) for k in (
                     "event", "seed", "completed", "time_s", "wall_s", "bumps", "laps",
@@ -42,7 +44,7 @@ def main() -> int:
                       f"pos_err={s.final_position_error_m} head_err={s.final_heading_error_deg} "
                       f"P={s.map_precision} R={s.map_recall} {row['details'] or ''}",
                       file=sys.stderr)
-    print(json.dumps({"bench": "events", "runs": rows}))
+    print(json.dumps({"bench": "events", "overrides": args.overrides, "runs": rows}))
     return 0
 
 
