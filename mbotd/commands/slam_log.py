@@ -1,0 +1,180 @@
+"""``mbotd slam-log LOG.clf``: run SLAM over a recorded CARMEN laser log and score it.
+
+The log's odometry and laser scans go through the same SLAM core as on the robot (see
+:mod:`mbotd.datasets.slam_log` for the settings derived from the log). With ``--relations``
+the estimate and the raw odometry are scored on the ground-truth relations
+(:mod:`mbotd.datasets.relations`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+from mbotd.commands._common import Progress, int_at_least, positive_float, print_json
+from mbotd.errors import UserError
+
+PROGRESS_EVERY = 250
+"""Scans between progress lines when stderr is not a terminal."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG.clf", help="a CARMEN log (FLASER and/or ROBOTLASER1)")
+    p.add_argument("--relations", metavar="FILE", default=None,
+                   help="ground-truth relations (t1 t2 x y z roll pitch yaw per line): score "
+                   "the estimate and the odometry on them")
+    p.add_argument("--tolerance-ms", type=positive_float, default=1.0, metavar="MS",
+                   help="a relation's time matches a scan's within this (default 1 ms)")
+    p.add_argument("--save-map", metavar="PATH", default=None,
+                   help="write the final map: PATH.map and PATH.yaml + .pgm (an extension "
+                   ".map or .yaml picks that format alone)")
+    p.add_argument("--tum", metavar="PATH", default=None,
+                   help="write the estimated trajectory in the TUM format")
+    p.add_argument("--particles", type=int_at_least(1), default=None, metavar="N",
+                   help="particles (slam.filter.num_particles; default 1000)")
+    p.add_argument("--seed", type=int_at_least(0), default=0,
+                   help="seed of the filter's random generator (default 0)")
+    p.add_argument("--flaser-max-range", type=positive_float, default=None, metavar="M",
+                   help="the FLASER laser's maximum range, m (default: the log's "
+                   "robot_front_laser_max PARAM, else its largest reading)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   dest="overrides",
+                   help="override a SLAM parameter, [slam.]group.field=value, e.g. "
+                   "sensor.sigma_hit=0.05 (repeatable)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from mbotd.datasets.carmen import read_carmen
+    from mbotd.datasets.relations import read_relations, relation_error
+    from mbotd.datasets.slam_log import log_slam_params, run_slam_log
+
+    if args.flaser_max_range is not None and args.flaser_max_range <= 0:
+        raise UserError(f"--flaser-max-range {args.flaser_max_range}: expected a range > 0")
+    log = read_carmen(args.log, args.flaser_max_range)
+    relations = read_relations(args.relations) if args.relations else None
+    params = log_slam_params(log, args.overrides, args.particles)
+    progress = _Reporter(len(log), quiet=args.json)
+    run_ = run_slam_log(log, params, np.random.default_rng(args.seed), progress,
+                        time.perf_counter)
+    progress.close()
+    report = _report(args, log, run_)
+    if relations is not None:
+        tol = int(round(args.tolerance_ms * 1e6))
+        report["relations"] = {
+            "file": str(args.relations),
+            "count": len(relations),
+            "tolerance_ms": args.tolerance_ms,
+            "slam": relation_error(relations, run_.stamps, run_.poses, tol).summary(),
+            "odometry": relation_error(relations, run_.stamps, run_.odometry, tol).summary(),
+        }
+    if args.save_map:
+        from mbotd.evaluation import save_map_files
+
+        try:
+            report["saved_map"] = save_map_files(run_.slam.grid, args.save_map)
+        except OSError as e:
+            raise UserError(f"--save-map {args.save_map}: cannot write: "
+                            f"{e.strerror or e}") from None
+    if args.tum:
+        from mbotd.slam.evaluation import write_tum
+
+        try:
+            write_tum(args.tum, run_.stamps, run_.poses)
+        except OSError as e:
+            raise UserError(f"--tum {args.tum}: cannot write: {e.strerror or e}") from None
+        report["tum"] = str(args.tum)
+    if args.json:
+        print_json(report)
+    else:
+        _print(report)
+    return 0
+
+
+class _Reporter:
+    """Progress: a bar on a terminal, else a line every ``PROGRESS_EVERY`` scans on stderr."""
+
+    def __init__(self, total: int, quiet: bool) -> None:
+        self.bar = Progress(total, "slam-log", sys.stderr)
+        self.lines = not self.bar.enabled and not quiet
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar.enabled:
+            self.bar.update(done)
+        elif self.lines and (done % PROGRESS_EVERY == 0 or done == total):
+            print(f"slam-log: {done}/{total} scans", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _report(args: argparse.Namespace, log: Any, r: Any) -> dict[str, Any]:
+    import numpy as np
+
+    kinds: dict[str, int] = {}
+    for rec in log.records:
+        kinds[rec.kind] = kinds.get(rec.kind, 0) + 1
+    beams = sorted({len(rec) for rec in log.records})
+    g = r.params.grid
+    cost = r.update_s
+    return {
+        "log": str(args.log),
+        "records": kinds,
+        "duration_s": round(log.duration_s, 3),
+        "beams": beams,
+        "laser_max_range_m": log.max_range if math.isfinite(log.max_range) else None,
+        "range_limit_m": r.params.mapping.max_range,
+        "grid": {"width": g.width_cells, "height": g.height_cells, "resolution": g.resolution,
+                 "origin_x": g.origin_x, "origin_y": g.origin_y},
+        "particles": r.params.filter.num_particles,
+        "seed": args.seed,
+        "overrides": list(args.overrides),
+        "scans": r.scans,
+        "weighed": r.sensor_updates,
+        "off_grid": r.off_grid,
+        "wall_s": round(r.wall_s, 3),
+        "update_median_ms": round(float(np.median(cost)) * 1e3, 3),
+        "update_p90_ms": round(float(np.percentile(cost, 90)) * 1e3, 3),
+        "update_max_ms": round(float(cost.max()) * 1e3, 3),
+    }
+
+
+def _fmt(s: dict[str, Any]) -> str:
+    def v(x: float | None, nd: int) -> str:
+        return "nan" if x is None or math.isnan(x) else f"{x:.{nd}f}"
+
+    return (f"{v(s['trans_mean_m'], 4)} ± {v(s['trans_std_m'], 4)} m   "
+            f"{v(s['rot_mean_deg'], 3)} ± {v(s['rot_std_deg'], 3)} deg")
+
+
+def _print(r: dict[str, Any]) -> None:
+    kinds = ", ".join(f"{k} {n}" for k, n in sorted(r["records"].items()))
+    g = r["grid"]
+    top = r["laser_max_range_m"]
+    print(f"log        {r['log']}: {kinds}; {r['duration_s']:.1f} s; "
+          f"{'/'.join(str(b) for b in r['beams'])} beams; laser max range "
+          f"{'unknown' if top is None else f'{top:g} m'}")
+    print(f"settings   range limit {r['range_limit_m']:g} m, grid {g['width']} x {g['height']} "
+          f"at {g['resolution']:g} m, {r['particles']} particles, seed {r['seed']}")
+    print(f"scans      {r['scans']} processed ({r['weighed']} weighed), wall {r['wall_s']:.1f} s, "
+          f"update median {r['update_median_ms']:.1f} ms (p90 {r['update_p90_ms']:.1f}, "
+          f"max {r['update_max_ms']:.1f})")
+    if r["off_grid"]:
+        print(f"warning    {r['off_grid']} scans estimated outside the grid")
+    rel = r.get("relations")
+    if rel:
+        s = rel["slam"]
+        print(f"relations  {s['used']} used, {s['skipped']} skipped (tolerance "
+              f"{rel['tolerance_ms']:g} ms)")
+        print(f"  slam      {_fmt(s)}")
+        print(f"  odometry  {_fmt(rel['odometry'])}")
+    for k in ("saved_map", "tum"):
+        if r.get(k):
+            val = r[k] if isinstance(r[k], str) else ", ".join(r[k])
+            print(f"{k:<10} {val}")
