@@ -312,35 +312,67 @@ def event2_task(score: Score, params: EventParams, checkpoints: list[tuple[float
 
 
 class _Frontiers:
-    """The exploration core over the latest SLAM map, as the event task calls it."""
+    """The exploration core over the latest SLAM map, as the event task calls it.
+
+    Frontiers the robot gave up on (it stood by one and it was still there: it cannot be seen
+    from where the robot can go) are remembered by their cells and ignored from then on; goals
+    the planner failed to reach are excluded (0.15 m around them).
+    """
 
     def __init__(self, params: EventParams, planning: Any) -> None:
         self.params = params
         self.planning = planning
         self.exclude: list[tuple[float, float]] = []
+        self.abandoned: set[int] = set()
+        self.given_up = 0
 
-    def look(self, mp: m.GridMap, x: float, y: float) -> tuple[Any, int, Any]:
-        """(goal or None, frontiers found, reach map) on map ``mp`` from the robot at (x, y)."""
-        from mbotd.evaluation import grid_of
-        from mbotd.planning.costmap import CostMap
-        from mbotd.planning.frontiers import exploration_goal, find_frontiers, frontier_reach
+    def _frontiers(self, g: Any) -> list[Any]:
+        from mbotd.planning.frontiers import find_frontiers
 
-        g = grid_of(mp)
         p = self.params
         fr = find_frontiers(g.log_odds, g.origin_x, g.origin_y, g.resolution,
                             min_cells=max(1, int(math.ceil(p.frontier_min_m / g.resolution))))
+        if not self.abandoned:
+            return fr
+        keep = []
+        for f in fr:
+            cells = f.ys.astype(np.int64) * g.width + f.xs
+            gone = sum(1 for c in cells.tolist() if c in self.abandoned)
+            if gone * 2 < f.size:
+                keep.append(f)
+        return keep
+
+    def look(self, mp: m.GridMap, x: float, y: float) -> tuple[Any, int, Any]:
+        """(goal or None, frontiers found, (grid, frontiers, reach map)) on map ``mp`` from the
+        robot at (x, y)."""
+        from mbotd.evaluation import grid_of
+        from mbotd.planning.costmap import CostMap
+        from mbotd.planning.frontiers import exploration_goal, frontier_reach
+
+        g = grid_of(mp)
+        p = self.params
+        fr = self._frontiers(g)
         cmap = CostMap.build(g, self.planning)
         goal = exploration_goal(cmap, (x, y), fr, p.frontier_reach_m, exclude=self.exclude,
                                 exclude_radius_m=0.15)
         reach = frontier_reach(g.log_odds, fr, p.frontier_reach_m, g.resolution)
-        return goal, len(fr), (g, reach)
+        return goal, len(fr), (g, fr, reach)
 
     @staticmethod
-    def serves(reach: Any, x: float, y: float) -> bool:
-        """Whether a goal at (x, y) is still within reach of a frontier on that map."""
-        g, owner = reach
+    def served(view: Any, x: float, y: float) -> int:
+        """Index of the frontier a goal at (x, y) serves on that view of the map, -1 if none."""
+        g, _, owner = view
         cx, cy = g.world_to_cell(x, y)
-        return bool(g.in_grid(cx, cy) and owner[cy, cx] >= 0)
+        return int(owner[cy, cx]) if g.in_grid(cx, cy) else -1
+
+    def give_up(self, view: Any, x: float, y: float) -> None:
+        """Ignore from now on the frontier a goal at (x, y) serves."""
+        g, fr, _ = view
+        k = self.served(view, x, y)
+        if k >= 0:
+            f = fr[k]
+            self.abandoned.update((f.ys.astype(np.int64) * g.width + f.xs).tolist())
+            self.given_up += 1
 
 
 def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
@@ -381,8 +413,8 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                 if outcome != "timeout" or ctx.clock.now_ns() >= deadline:
                     break
                 # Still driving: has the frontier this goal serves been seen meanwhile?
-                _, _, reach = await look()
-                if not core.serves(reach, goal.x, goal.y):
+                _, _, view = await look()
+                if core.served(view, goal.x, goal.y) < 0:
                     outcome = "seen"
                     break
                 next_look = ctx.clock.now_ns() + int(params.explore_replan_s * 1e9)
@@ -390,11 +422,11 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                 core.exclude.append((goal.x, goal.y))
                 await ctx.clock.sleep(0.5)
             elif outcome == "arrived":
-                # Arriving must reveal the frontier; if it is still there, do not come back.
+                # Arriving must reveal the frontier; if it is still there, it cannot be seen
+                # from where the robot can go: give it up.
                 await ctx.clock.sleep(0.5)
-                _, _, reach = await look()
-                if core.serves(reach, goal.x, goal.y):
-                    core.exclude.append((goal.x, goal.y))
+                _, _, view = await look()
+                core.give_up(view, goal.x, goal.y)
             seq += 1
         result = "timeout"
         if explored:
@@ -419,6 +451,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
         score.reason = failed
         score.details["legs"] = legs
         score.details["excluded_goals"] = len(core.exclude)
+        score.details["frontiers_given_up"] = core.given_up
         _final(score, watch, home.x, home.y, home.theta)
         return score
 

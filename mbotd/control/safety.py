@@ -114,3 +114,57 @@ def safe_speed(
         return 0.0
     allowed = max(speed * min(1.0, spare / slow_distance), min(speed, creep_speed))
     return math.copysign(allowed, v)
+
+
+class StallGuard:
+    """Wheels commanded but not turning: the body is pushed against something. Back off.
+
+    A disc robot that touches a wall stalls: the motors stop with the body (on the robot and in
+    the simulator alike), so odometry reads no motion while the controller keeps commanding it.
+    That happens when the robot is farther from a wall than it believes (localization error) and
+    the forward check saw nothing in the commanded corridor (a side swept into a wall in a turn).
+    Left alone the follower pushes for ever. When the commanded linear speed stays at least
+    ``min_cmd`` while the measured one stays under ``stall_fraction`` of it for ``stall_time_s``,
+    the guard overrides the command with a straight reverse (``backoff_speed``, away from the
+    push) for ``backoff_s``, then hands control back; the caller may replan meanwhile.
+    """
+
+    def __init__(self, stall_time_s: float = 0.6, min_cmd: float = 0.04,
+                 stall_fraction: float = 0.2, backoff_speed: float = 0.1,
+                 backoff_s: float = 0.5) -> None:
+        self.stall_time_s = stall_time_s
+        self.min_cmd = min_cmd
+        self.stall_fraction = stall_fraction
+        self.backoff_speed = backoff_speed
+        self.backoff_s = backoff_s
+        self._pushing = 0.0
+        self._backoff_left = 0.0
+        self._direction = 1.0
+        self.stalls = 0
+        """How many stalls were detected so far."""
+
+    @property
+    def backing_off(self) -> bool:
+        return self._backoff_left > 0.0
+
+    def step(self, v_cmd: float, w_cmd: float, v_meas: float,
+             dt: float) -> tuple[float, float, bool]:
+        """(v, omega) to send and whether the guard overrode the command this step."""
+        if self._backoff_left > 0.0:
+            self._backoff_left -= dt
+            return -self._direction * self.backoff_speed, 0.0, True
+        if abs(v_cmd) >= self.min_cmd and abs(v_meas) < self.stall_fraction * abs(v_cmd):
+            self._pushing += dt
+        else:
+            self._pushing = 0.0
+        if self._pushing >= self.stall_time_s:
+            self._pushing = 0.0
+            self._direction = 1.0 if v_cmd > 0 else -1.0
+            self._backoff_left = self.backoff_s - dt
+            self.stalls += 1
+            return -self._direction * self.backoff_speed, 0.0, True
+        return v_cmd, w_cmd, False
+
+    def reset(self) -> None:
+        self._pushing = 0.0
+        self._backoff_left = 0.0

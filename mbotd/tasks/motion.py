@@ -17,7 +17,7 @@ from mbotd import messages as m
 from mbotd.bus import Policy
 from mbotd.control.kinematics import VelocityLimiter, VelocityLimits
 from mbotd.control.path_following import FollowerParams, FollowState, PathFollower
-from mbotd.control.safety import safe_speed
+from mbotd.control.safety import StallGuard, safe_speed
 from mbotd.fusion import MapOdomOffset, Pose2, PoseHistory
 from mbotd.runtime import TaskContext
 
@@ -58,6 +58,12 @@ class MotionParams:
                                                          "range": (0.0, 1.0)})
     pose_source: str = field(default="auto", metadata={"help": "which pose to drive from",
                                                        "choices": ("auto", "slam", "odom")})
+    stall_guard: bool = field(default=True, metadata={
+        "help": "back off when the wheels are commanded but odometry reads no motion (the "
+        "robot is pushed against something)"})
+    stall_time_s: float = field(default=0.6, metadata={
+        "help": "how long commanded motion must read as none to count as a stall, s",
+        "range": (0.1, 10.0)})
 
     def follower(self) -> FollowerParams:
         return FollowerParams(
@@ -142,9 +148,12 @@ async def motion_task(ctx: TaskContext) -> None:
     status_every = max(1, round(p.rate_hz / 10))
     tick = 0
     stopped_by_safety = 0
+    guard = StallGuard(stall_time_s=p.stall_time_s)
+    measured_v = 0.0
     async for t in ctx.clock.ticker(dt):
         for _, f in odom.drain():
             tracker.add_odom(f)  # type: ignore[arg-type]
+            measured_v = f.v  # type: ignore[attr-defined]
         s = slam.get_nowait()
         if s is not None:
             tracker.add_slam(s)  # type: ignore[arg-type]
@@ -190,9 +199,21 @@ async def motion_task(ctx: TaskContext) -> None:
                 active = False
                 arrived = True
                 limiter.reset()
+                guard.reset()
                 v = w = 0.0
+            elif p.stall_guard:
+                gv, gw, overridden = guard.step(v, w, measured_v, dt)
+                if overridden:
+                    if scan is not None and p.safety:
+                        gv = safe_speed(scan.ranges, scan.angles, gv, 0.0,
+                                        footprint_radius=footprint, max_decel=p.max_decel,
+                                        margin=0.0, current_speed=limiter.v)
+                    v, w = gv, gw
+                    limiter.reset(v, w)
+                    state = "stalled"
         else:
             limiter.reset()
+            guard.reset()
         ctx.publish("control/cmd_vel", m.CmdVel(t, seq, float(v), float(w)))
         seq += 1
         tick += 1
@@ -207,6 +228,7 @@ async def motion_task(ctx: TaskContext) -> None:
                 "v": float(v),
                 "omega": float(w),
                 "safety_stops": stopped_by_safety,
+                "stalls": guard.stalls,
                 "pose_source": "slam" if tracker.slam_seen and p.pose_source != "odom" else "odom",
             }
             if pose is not None:

@@ -139,3 +139,30 @@ def test_ignores_missing_returns_and_rejects_bad_shapes() -> None:
     assert safe_speed(r, ANGLES, 0.0, 1.0) == 0.0
     with pytest.raises(ValueError):
         free_distance(r[:10], ANGLES, 0.0, 0.1, 5.0)
+
+
+def test_stall_guard_backs_off_after_commanded_motion_reads_as_none() -> None:
+    from mbotd.control.safety import StallGuard
+
+    g = StallGuard(stall_time_s=0.6, backoff_speed=0.1, backoff_s=0.5)
+    dt = 0.02
+    # Accelerating normally: measured speed follows the command, no stall.
+    for k in range(100):
+        v, w, over = g.step(0.3, 0.2, min(0.3, 0.02 * k), dt)
+        assert not over and (v, w) == (0.3, 0.2)
+    # Against a wall: commanded 0.3 m/s, measured 0. Nothing for 0.6 s, then a straight reverse.
+    outs = [g.step(0.3, 0.2, 0.0, dt) for _ in range(60)]
+    first = next(i for i, o in enumerate(outs) if o[2])
+    assert abs(first * dt - 0.6) <= dt + 1e-9
+    assert g.stalls == 1
+    backing = [o for o in outs[first:] if o[2]]
+    assert all(o[0] == -0.1 and o[1] == 0.0 for o in backing)
+    assert abs(len(backing) * dt - 0.5) <= dt + 1e-9  # for backoff_s, then control returns
+    assert outs[first + len(backing)][:2] == (0.3, 0.2)
+    # Reversing into something backs off forwards; a stopped or turning-only command never stalls.
+    g2 = StallGuard()
+    over = [g2.step(-0.2, 0.0, 0.0, dt) for _ in range(40)]
+    assert any(o[2] and o[0] == 0.1 for o in over)
+    g3 = StallGuard()
+    assert not any(g3.step(0.0, 1.5, 0.0, dt)[2] for _ in range(200))
+    assert not any(g3.step(0.02, 0.0, 0.0, dt)[2] for _ in range(200))  # below min_cmd
