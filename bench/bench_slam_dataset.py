@@ -158,6 +158,15 @@ def main() -> int:
           f"ms, last tenth {np.median(cost[-tenth:]):.1f} ms")
     print(f"      field refresh over the final mapped window ({window_cells} cells): "
           f"{refresh_ms:.0f} ms")
+    field = run.slam.field
+    far = float(getattr(field, "far_logp", math.nan))
+    table = getattr(field, "table", None)
+    best = float(table[0]) if table is not None else math.nan
+    m = run.match[np.isfinite(run.match)]
+    print(f"track: per-beam match (mean log-likelihood) median {np.median(m):.2f}, 1st "
+          f"percentile {np.percentile(m, 1):.2f}, min {m.min():.2f} (perfect fit {best:.2f}, "
+          f"nothing fits {far:.2f}); cloud std median {np.median(run.spread[:, 0]) * 100:.1f} "
+          f"cm, {np.degrees(np.median(run.spread[:, 2])):.2f} deg")
 
     def clean(v: Any) -> Any:
         if isinstance(v, float) and math.isnan(v):
@@ -183,6 +192,8 @@ def main() -> int:
         "update_first_tenth_ms": float(np.median(cost[:tenth])),
         "update_last_tenth_ms": float(np.median(cost[-tenth:])),
         "refresh_final_window_ms": refresh_ms, "final_window_cells": window_cells,
+        "match_median": float(np.median(m)), "match_p1": float(np.percentile(m, 1)),
+        "match_min": float(m.min()), "match_perfect": best, "match_far": far,
     }
     print(json.dumps(clean(out)))
     return 0
