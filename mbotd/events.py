@@ -145,7 +145,8 @@ async def _wait_arrival(ctx: TaskContext, watch: _Watch, goal_seq: int, deadline
                         on_status: Callable[[m.Status], None] | None = None,
                         on_tick: Callable[[], None] | None = None,
                         handoff_m: float = 0.0) -> str:
-    """Wait until motion reports arrival for ``goal_seq``: 'arrived', 'failed' or 'timeout'.
+    """Wait until motion reports arrival for ``goal_seq``: 'arrived', 'failed' (no path, or
+    motion gave the path up after repeated stalls) or 'timeout'.
 
     With ``handoff_m`` > 0, 'arrived' already when the path left to drive is that short (the
     caller hands the next goal over without stopping).
@@ -167,6 +168,8 @@ async def _wait_arrival(ctx: TaskContext, watch: _Watch, goal_seq: int, deadline
                 continue
             if s.data.get("state") == "arrived":
                 return "arrived"
+            if s.data.get("state") == "stuck":
+                return "failed"
             remaining = s.data.get("remaining_m")
             if (handoff_m > 0 and s.data.get("state") == "following"
                     and isinstance(remaining, float) and remaining <= handoff_m):

@@ -3,7 +3,10 @@
 The pose is SLAM's when SLAM runs (brought up to date with odometry through the
 map-to-odometry offset, since a SLAM pose is a scan old), else odometry's. Every period the
 follower's command goes through the velocity limiter and the forward safety check on the
-latest scan. Progress and arrival go to ``status/motion``.
+latest scan, then the stall guard (:class:`~mbotd.control.safety.StallGuard`): a stall backs the
+robot off, is published on ``control/contact`` (where the body pushed) for the planner to keep
+clear of, and after ``stalls_per_path`` of them the path is dropped and the goal reported
+``stuck``. Progress and arrival go to ``status/motion``.
 """
 
 from __future__ import annotations
@@ -64,6 +67,9 @@ class MotionParams:
     stall_time_s: float = field(default=0.6, metadata={
         "help": "how long commanded motion must read as none to count as a stall, s",
         "range": (0.1, 10.0)})
+    stalls_per_path: int = field(default=3, metadata={
+        "help": "after this many stalls on one path, drop it and report the goal 'stuck' "
+        "(the path keeps leading into something the map does not show)", "range": (1, 100)})
 
     def follower(self) -> FollowerParams:
         return FollowerParams(
@@ -150,6 +156,7 @@ async def motion_task(ctx: TaskContext) -> None:
     stopped_by_safety = 0
     guard = StallGuard(stall_time_s=p.stall_time_s)
     measured_v = 0.0
+    path_stalls = 0
     async for t in ctx.clock.ticker(dt):
         for _, f in odom.drain():
             tracker.add_odom(f)  # type: ignore[arg-type]
@@ -173,6 +180,7 @@ async def motion_task(ctx: TaskContext) -> None:
             follower.set_path(pts, heading)
             active = True
             arrived = False
+            path_stalls = 0
         pose = tracker.pose() if tracker.ready else None
         v = w = 0.0
         state = "arrived" if arrived else "idle"
@@ -202,7 +210,22 @@ async def motion_task(ctx: TaskContext) -> None:
                 guard.reset()
                 v = w = 0.0
             elif p.stall_guard:
+                before = guard.stalls
                 gv, gw, overridden = guard.step(v, w, measured_v, dt)
+                if guard.stalls > before:
+                    path_stalls += 1
+                    # Where the body pushed: one footprint radius along the push.
+                    push = pose.theta if v > 0 else pose.theta + math.pi
+                    ctx.publish("control/contact", m.Pose(
+                        t, guard.stalls - 1, pose.x + footprint * math.cos(push),
+                        pose.y + footprint * math.sin(push), push, -1))
+                if path_stalls >= p.stalls_per_path and not guard.backing_off:
+                    follower.clear()
+                    active = False
+                    limiter.reset()
+                    gv, gw, overridden = 0.0, 0.0, False
+                    v = w = 0.0
+                    state = "stuck"
                 if overridden:
                     if scan is not None and p.safety:
                         gv = safe_speed(scan.ranges, scan.angles, gv, 0.0,

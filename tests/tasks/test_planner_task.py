@@ -64,3 +64,42 @@ def test_plans_replans_when_blocked_and_reports_failures(tmp_path: Path) -> None
     assert ("ok", "planned") in msgs and ("ok", "replanned") in msgs
     errors = [s for s in statuses if s.level == "error"]
     assert errors and errors[-1].data["reason"] == "goal_too_close"
+
+
+def test_a_reported_contact_is_kept_clear_of_and_replans_the_path(tmp_path: Path) -> None:
+    """A stall reported on control/contact in the middle of the straight path: the planner
+    marks that cell occupied in every later map and replans round it at once."""
+    paths: list[m.Path] = []
+
+    async def driver(ctx: TaskContext) -> None:
+        bus = ctx.bus
+        psub = bus.subscribe("plan/path", Policy.FIFO, 16)
+        clock = ctx.clock
+        bus.publish("odom", m.Odometry(clock.now_ns(), 0, 0.5, 0.5, 0.0, 0.0, 0.0))
+        bus.publish("slam/map", room(False))
+        await clock.sleep(0.2)
+        bus.publish("plan/goal", m.Goal(clock.now_ns(), 3, 2.5, 0.5, float("nan")))
+        paths.append(await asyncio.wait_for(psub.get(), 1.0))  # type: ignore[arg-type]
+        bus.publish("control/contact", m.Pose(clock.now_ns(), 0, 1.5, 0.5, 0.0, -1))
+        paths.append(await asyncio.wait_for(psub.get(), 1.0))  # type: ignore[arg-type]
+        bus.publish("slam/map", room(False))  # a new map does not forget the contact
+        await clock.sleep(0.3)
+        paths.extend(f for _, f in psub.drain())  # type: ignore[misc]
+
+    cfg = load_config(None, [f"recording.directory='{tmp_path}'"], env={})
+    rt = Runtime(cfg, [TaskSpec("planner", planner_task, TaskPolicy.STOP),
+                       TaskSpec("driver", driver, TaskPolicy.MAIN)], bus=Bus(), record=False)
+    res = run_virtual(rt.run())
+    assert res.status == 0, res.reason
+    straight, around = paths[0], paths[1]
+    assert np.all(np.abs(straight.y - 0.5) < 0.05)
+    assert around.goal_seq == 3 and len(around.x) >= 3
+    # Every waypoint of the new path keeps the robot radius (0.13 m) from the contact cell.
+    pts = np.column_stack([around.x, around.y])
+    seg_d = []
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        ab = b - a
+        u = np.clip(np.dot(np.array([1.525, 0.525]) - a, ab) / max(np.dot(ab, ab), 1e-12), 0, 1)
+        seg_d.append(float(np.linalg.norm(a + u * ab - np.array([1.525, 0.525]))))
+    assert min(seg_d) >= 0.13
+    assert len(paths) == 2  # the later map kept the contact: no replan back onto it
