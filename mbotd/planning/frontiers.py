@@ -12,8 +12,12 @@ of a frontier measured *through free space* (a breadth-first walk over free cell
 frontier cells: a cell on the other side of a wall is not "near" the frontier it cannot see).
 Among those goals the one with the cheapest path from the robot wins (a Dijkstra over the
 planner's weights, so the choice agrees with the path the planner will then find); ties go to
-the larger frontier. Nearest-frontier-first is Yamauchi's strategy (*A frontier-based approach
-for autonomous exploration*, CIRA 1997); exploration is done when no frontier gives a goal.
+the larger frontier. A goal must also *see* its frontier: the straight line from it to the
+frontier's nearest cell crosses free cells only, so from there the lidar looks into the
+unknown (a goal round a corner from its frontier would reveal nothing); the cheapest candidate
+is the fallback when none of the cheapest few hundred does. Nearest-frontier-first is
+Yamauchi's strategy (*A frontier-based approach for autonomous exploration*, CIRA 1997);
+exploration is done when no frontier gives a goal.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import numpy.typing as npt
 from numba import njit
 
 from mbotd.planning.costmap import CostMap
+from mbotd.planning.segments import segment_cells
 
 __all__ = ["Frontier", "ExplorationGoal", "find_frontiers", "frontier_reach",
            "exploration_goal"]
@@ -216,6 +221,12 @@ def _dijkstra(weights: F64, sx: int, sy: int) -> F64:
     return cost.reshape(h, w)
 
 
+def _sees(log_odds: I8, x0: int, y0: int, x1: int, y1: int, free_threshold: int) -> bool:
+    """Whether every cell the segment between the two cell centres touches is free."""
+    cells = segment_cells((x0 + 0.5, y0 + 0.5), (x1 + 0.5, y1 + 0.5))
+    return bool(np.all(log_odds[cells[:, 1], cells[:, 0]] < free_threshold))
+
+
 def find_frontiers(log_odds: I8, origin_x: float, origin_y: float, resolution: float,
                    free_threshold: int = 0, min_cells: int = 1) -> list[Frontier]:
     """The frontiers of a grid with at least ``min_cells`` cells, largest first."""
@@ -280,12 +291,14 @@ def _robot_cell(cmap: CostMap, x: float, y: float) -> tuple[int, int] | None:
 def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[Frontier],
                      reach_m: float, free_threshold: int = 0,
                      exclude: list[tuple[float, float]] | None = None,
-                     exclude_radius_m: float = 0.0) -> ExplorationGoal | None:
+                     exclude_radius_m: float = 0.0,
+                     max_checks: int = 400) -> ExplorationGoal | None:
     """The cheapest goal serving any of ``frontiers`` (see the module docstring), or None
     when none can be reached: exploration is then complete.
 
     ``exclude``: goals given before that led nowhere (the planner failed, or arriving did not
     shrink the frontier); cells within ``exclude_radius_m`` of one are not chosen again.
+    ``max_checks``: how many of the cheapest candidates are tried for a line of sight.
     """
     if not frontiers:
         return None
@@ -308,8 +321,18 @@ def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[
     ys, xs = np.nonzero(cand)
     c = cost[ys, xs]
     sizes = np.array([f.size for f in frontiers])[owner[ys, xs]]
-    # Cheapest first, then the larger frontier, then the lower cell index (deterministic).
-    k = int(np.lexsort((ys * w + xs, -sizes, c))[0])
+    # Cheapest first, then the larger frontier, then the lower cell index (deterministic);
+    # the first that sees its frontier (a straight line of free cells to its nearest frontier
+    # cell, so the lidar will look into the unknown from there), else the cheapest.
+    order = np.lexsort((ys * w + xs, -sizes, c))
+    k = int(order[0])
+    for j in order[:max_checks].tolist():
+        f = frontiers[int(owner[ys[j], xs[j]])]
+        near = int(np.argmin((f.xs - xs[j]) ** 2 + (f.ys - ys[j]) ** 2))
+        if _sees(g.log_odds, int(xs[j]), int(ys[j]), int(f.xs[near]), int(f.ys[near]),
+                 free_threshold):
+            k = int(j)
+            break
     x, y = g.cell_to_world(int(xs[k]), int(ys[k]))
     return ExplorationGoal(float(x), float(y), int(owner[ys[k], xs[k]]),
                            float(c[k]) * g.resolution)

@@ -8,7 +8,7 @@ import numpy as np
 
 from mbotd.maps import OccupancyGrid
 from mbotd.planning.costmap import CostMap, PlannerParams
-from mbotd.planning.frontiers import exploration_goal, find_frontiers, frontier_reach
+from mbotd.planning.frontiers import _sees, exploration_goal, find_frontiers, frontier_reach
 
 RES = 0.05
 P = PlannerParams(robot_radius=0.1, max_distance_with_cost=0.2)
@@ -54,6 +54,9 @@ def test_goal_is_the_cheapest_reachable_cell_near_a_frontier_through_free_space(
     gx, gy = g.world_to_cell(goal.x, goal.y)
     assert math.isfinite(cmap.weights[gy, gx])  # the robot may stand there
     assert 49 - 8 <= gx <= 49 and gx > 30        # within reach of the frontier, east half
+    f = fr[goal.frontier]
+    k = int(np.argmin((f.xs - gx) ** 2 + (f.ys - gy) ** 2))
+    assert _sees(g.log_odds, gx, gy, int(f.xs[k]), int(f.ys[k]), 0)  # it looks at it
     # The path goes round the inner wall's end (x = 1.5-1.55 m, up to y = 1.55 m) with the
     # robot's clearance: at least the two legs via that corner, longer than the straight line.
     corner = (1.525, 1.55 + 0.1)
