@@ -33,7 +33,6 @@ TOPICS: dict[str, type[m.Frame]] = {
     "plan/path": m.Path,
     "control/cmd_vel": m.CmdVel,
     "control/wheel_cmd": m.WheelCmd,
-    "control/contact": m.Pose,
     "sim/true_pose": m.Pose,
     "sim/bumps": m.Bump,
     "log": m.LogEvent,

@@ -4,9 +4,8 @@ The pose is SLAM's when SLAM runs (brought up to date with odometry through the
 map-to-odometry offset, since a SLAM pose is a scan old), else odometry's. Every period the
 follower's command goes through the velocity limiter and the forward safety check on the
 latest scan, then the stall guard (:class:`~mbotd.control.safety.StallGuard`): a stall backs the
-robot off, is published on ``control/contact`` (where the body pushed) for the planner to keep
-clear of, and after ``stalls_per_path`` of them the path is dropped and the goal reported
-``stuck``. Progress and arrival go to ``status/motion``.
+robot off, and after ``stalls_per_path`` of them the path is dropped and the goal reported
+``stuck`` (the events then treat the goal as failed). Progress and arrival go to ``status/motion``.
 """
 
 from __future__ import annotations
@@ -212,13 +211,7 @@ async def motion_task(ctx: TaskContext) -> None:
             elif p.stall_guard:
                 before = guard.stalls
                 gv, gw, overridden = guard.step(v, w, measured_v, dt)
-                if guard.stalls > before:
-                    path_stalls += 1
-                    # Where the body pushed: one footprint radius along the push.
-                    push = pose.theta if v > 0 else pose.theta + math.pi
-                    ctx.publish("control/contact", m.Pose(
-                        t, guard.stalls - 1, pose.x + footprint * math.cos(push),
-                        pose.y + footprint * math.sin(push), push, -1))
+                path_stalls += guard.stalls - before
                 if path_stalls >= p.stalls_per_path and not guard.backing_off:
                     follower.clear()
                     active = False

@@ -1,10 +1,7 @@
 """The planner task: goals on ``plan/goal`` become paths on ``plan/path`` on the latest map.
 
 Each new map is checked against the path being driven; when it blocks the path, the task plans
-again from the robot's current pose to the same goal. Places where motion reported a stall
-(``control/contact``: the body pushed against something the map does not show, such as a wall
-end mapped a cell short) are marked occupied (one cell, a footprint radius along the push) in
-every map planned on, and the path is checked again at once. Failures (with the planner's
+again from the robot's current pose to the same goal. Failures (with the planner's
 reason) and replans are reported on ``status/planner``; a failed plan publishes an empty path
 so that motion stops rather than driving an old one.
 """
@@ -32,9 +29,7 @@ async def planner_task(ctx: TaskContext) -> None:
     maps = ctx.bus.subscribe("slam/map", Policy.KEEP_LATEST, name="planner")
     odom = ctx.bus.subscribe("odom", Policy.FIFO, 64, name="planner")
     slam = ctx.bus.subscribe("slam/pose", Policy.KEEP_LATEST, name="planner")
-    contacts_sub = ctx.bus.subscribe("control/contact", Policy.FIFO, 32, name="planner")
-    contacts: list[tuple[float, float]] = []
-    last_grid: OccupancyGrid | None = None
+
     tracker = PoseTracker("auto")
     pending: m.Goal | None = None
     current: m.Goal | None = None
@@ -85,18 +80,9 @@ async def planner_task(ctx: TaskContext) -> None:
         sp = slam.get_nowait()
         if isinstance(sp, m.Pose):
             tracker.add_slam(sp)
-        touched = False
-        for _, c in contacts_sub.drain():
-            assert isinstance(c, m.Pose)
-            contacts.append((c.x, c.y))
-            del contacts[:-MAX_CONTACTS]
-            touched = True
         mp = maps.get_nowait()
         if isinstance(mp, m.GridMap):
-            last_grid = OccupancyGrid(mp.log_odds, mp.origin_x, mp.origin_y, mp.resolution)
-            touched = True
-        if touched and last_grid is not None:
-            grid = with_contacts(last_grid, contacts)
+            grid = OccupancyGrid(mp.log_odds, mp.origin_x, mp.origin_y, mp.resolution)
             blocked = await ctx.clock.run_blocking(ctx.executor, planner.set_map, grid)
             if blocked and current is not None:
                 plan(t, current, again=True)
@@ -106,26 +92,6 @@ async def planner_task(ctx: TaskContext) -> None:
         if pending is not None and planner.cost_map is not None and tracker.ready:
             goal, pending = pending, None
             plan(t, goal, again=False)
-
-
-MAX_CONTACTS = 64
-"""Contacts remembered (the oldest are forgotten first)."""
-
-
-def with_contacts(grid: OccupancyGrid, contacts: list[tuple[float, float]]) -> OccupancyGrid:
-    """``grid`` with the cell of each contact marked occupied (a copy; the grid itself when
-    there are none). One cell: the planner's clearance keeps the robot a radius away from it,
-    and a larger mark could close a corridor the robot only brushed the side of."""
-    if not contacts:
-        return grid
-    from mbotd.maps import LOG_ODDS_OCCUPIED
-
-    lo = grid.log_odds.copy()
-    for x, y in contacts:
-        cx, cy = grid.world_to_cell(x, y)
-        if grid.in_grid(cx, cy):
-            lo[cy, cx] = LOG_ODDS_OCCUPIED
-    return OccupancyGrid(lo, grid.origin_x, grid.origin_y, grid.resolution)
 
 
 def _finite(v: float) -> float:
