@@ -31,8 +31,9 @@ sys.path.insert(0, str(ROOT))
 
 from mbotd import messages as m  # noqa: E402
 from mbotd.config import load_config  # noqa: E402
-from mbotd.evaluation import trajectory_scores  # noqa: E402
+from mbotd.evaluation import encoder_odometry, trajectory_scores  # noqa: E402
 from mbotd.events import run_event  # noqa: E402
+from mbotd.odometry import OdometryParams  # noqa: E402
 from mbotd.recording import RecordingReader  # noqa: E402
 
 
@@ -53,6 +54,10 @@ def score_run(event: int, seed: int, directory: str,
     slam_t, slam_h = trajectory_scores(rec["slam/pose"], truth)
     odom = [m.Pose(f.t, f.seq, f.x, f.y, f.theta, -1) for f in rec["odom"]]
     odom_t, odom_h = trajectory_scores(odom, truth)
+    geometry = (OdometryParams.from_robot(cfg.robot) if cfg.odometry == OdometryParams()
+                else cfg.odometry)
+    raw = encoder_odometry(rec["pico/telemetry"], rec["odom"], geometry)
+    raw_t, raw_h = trajectory_scores(raw, truth)
     gt_t = np.array([p.t for p in truth], dtype=np.int64)
 
     def truth_at(t: int) -> Any:
@@ -69,6 +74,7 @@ def score_run(event: int, seed: int, directory: str,
         "slam_max_m": round(max(slam_err), 4) if slam_err else None,
         "odom_rms_m": odom_t, "odom_heading_rms_deg": odom_h,
         "odom_final_drift_m": round(drift, 4),
+        "encoder_odom_rms_m": raw_t, "encoder_odom_heading_rms_deg": raw_h,
         "map_precision": s.map_precision, "map_recall": s.map_recall,
         "sim_s": s.time_s, "wall_s": round(wall, 2),
         "recording": s.recording,
@@ -145,6 +151,8 @@ def main() -> int:
                       f" | odometry {r['odom_rms_m'] * 100:5.1f} cm, "
                       f"{r['odom_heading_rms_deg']:4.1f} deg, "
                       f"drift {r['odom_final_drift_m'] * 100:4.1f} cm"
+                      f" | encoders {r['encoder_odom_rms_m'] * 100:5.1f} cm, "
+                      f"{r['encoder_odom_heading_rms_deg']:4.1f} deg"
                       f" | map P {r['map_precision']:.3f} R {r['map_recall']:.3f}"
                       f" | {'done' if r['completed'] else 'NOT completed'}"
                       f" ({r['sim_s']:.0f} s sim, {r['wall_s']:.1f} s wall)", flush=True)
@@ -156,6 +164,7 @@ def main() -> int:
         slam = [r["slam_rms_m"] for r in sel]
         head = [r["slam_heading_rms_deg"] for r in sel]
         odom = [r["odom_rms_m"] for r in sel]
+        raw = [r["encoder_odom_rms_m"] for r in sel]
         summary[f"event{ev}"] = {
             "seeds": len(sel),
             "slam_rms_cm_mean": round(100 * statistics.mean(slam), 2),
@@ -164,6 +173,9 @@ def main() -> int:
             "slam_heading_deg_max": round(max(head), 2),
             "odom_rms_cm_mean": round(100 * statistics.mean(odom), 1),
             "odom_over_slam_min": round(min(o / s for o, s in zip(odom, slam, strict=True)), 1),
+            "encoder_odom_rms_cm_mean": round(100 * statistics.mean(raw), 1),
+            "encoder_odom_over_slam_min": round(min(o / s for o, s in zip(raw, slam,
+                                                                          strict=True)), 1),
             "map_precision_min": min(r["map_precision"] for r in sel),
             "map_recall_min": min(r["map_recall"] for r in sel),
             "completed": sum(bool(r["completed"]) for r in sel),
@@ -172,7 +184,9 @@ def main() -> int:
         print(f"event {ev} over {s['seeds']} seeds: SLAM {s['slam_rms_cm_mean']} cm RMS mean "
               f"(worst {s['slam_rms_cm_max']}), heading {s['slam_heading_deg_mean']} deg mean "
               f"(worst {s['slam_heading_deg_max']}); odometry {s['odom_rms_cm_mean']} cm mean, "
-              f"at least {s['odom_over_slam_min']}x SLAM's; map P >= {s['map_precision_min']}, "
+              f"at least {s['odom_over_slam_min']}x SLAM's; encoders alone "
+              f"{s['encoder_odom_rms_cm_mean']} cm, at least {s['encoder_odom_over_slam_min']}x; "
+              f"map P >= {s['map_precision_min']}, "
               f"R >= {s['map_recall_min']}; {s['completed']}/{s['seeds']} completed")
     if cost:
         print(f"Slam.update on the event-1 scans, N = 1000, median: point field "

@@ -62,6 +62,34 @@ def trajectory_scores(
     return _num(err.rms_translation), _num(math.degrees(err.rms_heading))
 
 
+def encoder_odometry(telemetry: list[m.Telemetry], odom: list[m.Odometry],
+                     params: Any) -> list[m.Pose]:
+    """Raw wheel odometry (encoders only, no gyro) recomputed from recorded telemetry with the
+    run's odometry geometry ``params`` (:class:`~mbotd.odometry.OdometryParams`), placed in the
+    frame of the recorded ``odom`` (same first pose): dead reckoning to compare SLAM with,
+    whatever fusion the run's odometry used."""
+    import dataclasses
+
+    from mbotd.fusion import Pose2, compose, inverse
+    from mbotd.odometry import Odometer
+    from mbotd.tasks.odometry import OdometryTask
+
+    params = dataclasses.replace(params, gyrodometry=False)
+    task = OdometryTask(params)
+    task.odometer = Odometer(params)
+    raw = [task.process(f) for f in telemetry]
+    if not raw or not odom:
+        return []
+    first = {f.t: f for f in odom}.get(raw[0].t, odom[0])
+    anchor = compose(Pose2(first.x, first.y, first.theta),
+                     inverse(Pose2(raw[0].x, raw[0].y, raw[0].theta)))
+    out = []
+    for f in raw:
+        q = compose(anchor, Pose2(f.x, f.y, f.theta))
+        out.append(m.Pose(f.t, f.seq, q.x, q.y, q.theta, -1))
+    return out
+
+
 def _num(v: float) -> float | None:
     return None if v is None or not math.isfinite(v) else round(float(v), 6)
 

@@ -16,11 +16,13 @@ import pytest
 from mbotd import messages as m
 from mbotd.bus import Policy as BusPolicy
 from mbotd.config import Config, load_config
-from mbotd.evaluation import trajectory_scores
+from mbotd.evaluation import encoder_odometry, trajectory_scores
 from mbotd.events import run_event
 from mbotd.graph import run_graph
+from mbotd.odometry import OdometryParams
 from mbotd.recording import RecordingReader
 from mbotd.replay import ReplayOptions, replay
+from mbotd.robot import RobotParams
 from mbotd.runtime import Policy, TaskContext, TaskSpec
 from mbotd.sim.world import load_world
 
@@ -84,11 +86,17 @@ def test_event1_slam_accuracy_against_ground_truth_and_odometry(tmp_path: Path,
     slam_t, slam_h = trajectory_scores(rec["slam/pose"], truth)
     odom_poses = [m.Pose(f.t, f.seq, f.x, f.y, f.theta, -1) for f in rec["odom"]]
     odom_t, odom_h = trajectory_scores(odom_poses, truth)
+    raw = encoder_odometry(rec["pico/telemetry"], rec["odom"],
+                           OdometryParams.from_robot(RobotParams()))
+    raw_t, _ = trajectory_scores(raw, truth)
     assert slam_t is not None and slam_h is not None and odom_t is not None
+    assert raw_t is not None
     assert slam_t <= 0.03, f"SLAM RMS translation {slam_t * 100:.2f} cm"
     assert slam_h <= 1.5, f"SLAM RMS heading {slam_h:.2f} deg"
-    # Raw odometry drifts at least ten times further over the same run.
-    assert odom_t >= 10 * slam_t, (odom_t, slam_t)
+    # Raw (wheel-encoder) odometry drifts at least ten times further over the same run, and
+    # SLAM also beats the gyro-fused odometry it is fed.
+    assert raw_t >= 10 * slam_t, (raw_t, slam_t)
+    assert odom_t > slam_t, (odom_t, slam_t)
     assert s.map_precision is not None and s.map_precision >= 0.95
     assert s.map_recall is not None and s.map_recall >= 0.95
 
