@@ -10,8 +10,12 @@ travels farther than the left. Per telemetry sample (20 ms):
 - midpoint integration: ``x += ds cos(theta + dtheta/2)``, ``y += ds sin(theta + dtheta/2)``,
   ``theta += dtheta`` (exact for a constant-curvature arc's chord direction);
 - gyrodometry (Borenstein and Feng, 1996): when the gyro's heading change over the sample
-  differs from the encoders' by more than a threshold (0.125 degrees per sample by default),
-  the encoders are slipping or the wheel geometry is off: the gyro's change is used instead;
+  differs from the encoders' by more than a threshold, the encoders are slipping or the wheel
+  geometry is off: the gyro's change is used instead. The default threshold is 0: the gyro's
+  change whenever its bias is learnt. A wheel-radius mismatch of 1 % turns the encoders'
+  heading by about 2 degrees per second at 0.5 m/s on a 15 cm base, always under a per-sample
+  threshold sized for slip (0.125 degrees per 20 ms sample is 6 degrees per second), while a
+  gyro with its bias learnt at rest drifts by hundredths of a degree per second;
 - gyro bias: estimated from the z rate while the robot stands still (no ticks on either wheel
   for ``still_time_s``), and subtracted from every reading.
 """
@@ -42,8 +46,10 @@ class OdometryParams:
         "help": "motor revolutions per wheel revolution", "range": (1.0, 1000.0)})
     gyrodometry: bool = field(default=True, metadata={
         "help": "use the gyro's heading change when it disagrees with the encoders'"})
-    gyro_threshold_deg: float = field(default=0.125, metadata={
-        "help": "disagreement per telemetry sample above which the gyro wins, degrees",
+    gyro_threshold_deg: float = field(default=0.0, metadata={
+        "help": "disagreement per telemetry sample above which the gyro wins, degrees (0: "
+        "the gyro's heading change always, once its bias is learnt; Borenstein and Feng's "
+        "slip detection used 0.125 per 20 ms sample)",
         "range": (0.0, 90.0)})
     still_time_s: float = field(default=0.5, metadata={
         "help": "no ticks for this long means standing still (gyro bias is learnt then), s",

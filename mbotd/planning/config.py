@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True, slots=True)
 class PlanningConfig:
-    robot_radius: float = field(default=0.13, metadata={
+    robot_radius: float = field(default=0.15, metadata={
         "help": "cells closer than this to an obstacle are forbidden, m (the footprint plus a "
         "margin for localization error)", "range": (0.0, 2.0)})
     max_distance_with_cost: float = field(default=0.4, metadata={

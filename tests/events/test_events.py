@@ -46,7 +46,7 @@ def test_event2_every_checkpoint_without_bumps(tmp_path: Path) -> None:
 
 
 def test_event_cli_json_and_unavailable_events(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "3"],
+    r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "4"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and "not yet available" in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "1",

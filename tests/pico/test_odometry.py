@@ -210,8 +210,9 @@ THRESHOLDS_DEG = (0.125, 0.05, 0.02, 0.0)
 
 
 def drive_square(rig: type, seed: int = 0) -> dict[str, Any]:
-    """Drive the 1 m square with the RTR controller closed on the gyrodometry estimate, while
-    encoder-only odometry and gyrodometry at several thresholds integrate the same telemetry."""
+    """Drive the 1 m square with the RTR controller closed on the gyrodometry estimate at
+    Borenstein and Feng's slip threshold (0.125 degrees per sample), while encoder-only
+    odometry and gyrodometry at several thresholds integrate the same telemetry."""
 
     async def main() -> dict[str, Any]:
         r = rig(seed=seed)
@@ -221,7 +222,7 @@ def drive_square(rig: type, seed: int = 0) -> dict[str, Any]:
         for thr in THRESHOLDS_DEG:
             ods[f"gyro {thr}"] = Odometer(OdometryParams.from_robot(r.robot,
                                                                     gyro_threshold_deg=thr))
-        assert ods["gyro 0.125"].p.gyro_threshold_deg == base.gyro_threshold_deg
+        assert ods["gyro 0.0"].p.gyro_threshold_deg == base.gyro_threshold_deg  # the default
         prev: list[m.Telemetry | None] = [None]
 
         def feed() -> None:

@@ -1,0 +1,24 @@
+"""Botlab event 3 end to end in the simulator: explore the unknown maze, then return home."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mbotd.config import load_config
+from mbotd.events import run_event
+
+
+def test_event3_explores_the_maze_and_comes_home(tmp_path: Path) -> None:
+    cfg = load_config(None, [f"recording.directory='{tmp_path}'", "log.level='warning'"],
+                      env={})
+    s = run_event(cfg, 3, out=None)
+    assert s.completed, s.reason
+    assert s.bumps == 0
+    # Home again: the true final pose against the start pose.
+    assert s.final_position_error_m is not None and s.final_position_error_m <= 0.05
+    assert s.final_heading_error_deg is not None and s.final_heading_error_deg <= 5.0
+    # The map covers the maze: most of its walls found, few walls where there are none.
+    assert s.map_recall is not None and s.map_recall >= 0.9
+    assert s.map_precision is not None and s.map_precision >= 0.8
+    assert s.details["legs"] >= 10  # a maze is not explored from one spot
+    assert 30.0 < s.time_s < cfg.event.explore_time_limit_s
