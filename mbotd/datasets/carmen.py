@@ -176,12 +176,11 @@ def timestamp_ns(tok: str, where: str, what: str = "timestamp") -> int:
 
 
 def _numbers(toks: list[str], where: str, what: str) -> F64:
+    """Numbers in bulk (a scan's ranges); on failure, the first bad one is named."""
     try:
         a = np.array([float(t) for t in toks], dtype=np.float64)
     except ValueError:
-        for i, t in enumerate(toks):
-            _number(t, where, f"{what} {i + 1}")
-        raise  # pragma: no cover - one of the tokens above failed
+        a = np.array([_number(t, where, f"{what} {i + 1}") for i, t in enumerate(toks)])
     if not np.all(np.isfinite(a)):
         i = int(np.flatnonzero(~np.isfinite(a))[0])
         raise UserError(f"{where}: {what} {i + 1}: expected a finite number, found {toks[i]!r}")
@@ -331,7 +330,9 @@ def _finish_flasers(flasers: list[_Flaser], params: dict[str, str],
                 step = math.radians(float(res_deg))
             else:
                 step = math.pi / (n - 1) if n > 1 else 0.0
-            cache[n] = mount.theta - math.pi / 2 + step * np.arange(n, dtype=np.float64)
+            angles = mount.theta - math.pi / 2 + step * np.arange(n, dtype=np.float64)
+            angles.setflags(write=False)  # shared by every record of that beam count
+            cache[n] = angles
         out.append(LaserRecord(FLASER, f.line, f.t_ns, f.ranges, cache[n], mount, f.odom,
                                max_range))
     return out

@@ -330,7 +330,7 @@ def test_cli_reports_the_metric_and_fails_cleanly(room_log: tuple[Path, Path],
                    "--particles", "300", "--save-map", str(tmp_path / "m")])
     assert rc == 0
     r = json.loads(out.getvalue())
-    assert r["scans"] == r["weighed"] + (r["scans"] - r["weighed"]) > 100
+    assert r["scans"] > 100 and 0.9 * r["scans"] < r["weighed"] <= r["scans"]
     assert r["particles"] == 300
     assert r["relations"]["slam"]["skipped"] == 0
     assert r["relations"]["slam"]["trans_mean_m"] < r["relations"]["odometry"]["trans_mean_m"]
