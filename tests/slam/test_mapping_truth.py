@@ -75,12 +75,14 @@ def test_truth_map_is_exact_and_beats_the_odometry_map(truth_run: Score) -> None
     rec = frames(truth_run.recording)
     status = [f for f in rec["status/slam"] if isinstance(f, m.Status)]
     assert status and all(f.data["poses"] == "truth" and f.message == "mapping" for f in status)
-    # Measured (seeds 0-3): precision 1.0, recall 0.983-1.0 from truth; from odometry
-    # precision 0.57-0.59, recall 0.82-0.83 (about 20 cm RMS odometry drift over the run).
+    # Measured (seeds 0-3): precision 1.0, recall 0.983-1.0 from truth; from wheel odometry
+    # alone (gyro off) precision 0.57-0.59, recall 0.82-0.83 (about 20 cm RMS drift over the
+    # run). The default gyro-fused odometry drifts only about 5 cm here, too little to tell.
     assert truth_run.map_precision is not None and truth_run.map_precision >= 0.98
     assert truth_run.map_recall is not None and truth_run.map_recall >= 0.97
 
-    report, maps = replay_maps(truth_run.recording, ["slam.mapping_poses='odom'"])
+    report, maps = replay_maps(truth_run.recording, ["slam.mapping_poses='odom'",
+                                                     "odometry.gyrodometry=false"])
     odom_p, odom_r = map_scores(grid_of(maps[-1]), load_world("event2").grid)
     assert (odom_p, odom_r) == (report["map_precision"], report["map_recall"])
     assert odom_p is not None and odom_r is not None
