@@ -115,12 +115,13 @@ def _sq_edt_window(occ_src: I8, thr: int, x0: int, y0: int, x1: int, y1: int,
 
 @kernel
 def _field_window(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, table: F64,
-                  padded: F32) -> None:
-    """Write the field over the window into ``padded`` (the grid plus a 1-cell border)."""
+                  padded: F32, ox0: int, oy0: int, ox1: int, oy1: int) -> None:
+    """Write the field over the output window [ox0, ox1) x [oy0, oy1), from the obstacles of
+    the source window [x0, x1) x [y0, y1), into ``padded`` (the grid plus a 1-cell border)."""
     kmax = table.shape[0] - 1
     d2 = _sq_edt_window(log_odds, thr, x0, y0, x1, y1, float(kmax))
-    for j in range(y1 - y0):
-        for i in range(x1 - x0):
+    for j in range(oy0 - y0, oy1 - y0):
+        for i in range(ox0 - x0, ox1 - x0):
             d = d2[j, i]
             k = kmax if d >= kmax else int(d)
             padded[y0 + j + 1, x0 + i + 1] = table[k]
@@ -203,25 +204,25 @@ class LikelihoodField:
         return score_particles(particles, ex, ey, self, out)
 
     def refresh(self, grid: OccupancyGrid, threshold: int,
-                window: tuple[int, int, int, int] | None = None) -> None:
-        """Recompute the field from ``grid`` over ``window`` = (x0, y0, x1, y1), inclusive cell
-        bounds of every cell that may be an obstacle; ``None`` = the whole grid.
+                window: tuple[int, int, int, int] | None = None,
+                changed: tuple[int, int, int, int] | None = None) -> None:
+        """Recompute the field from ``grid``: over ``window`` (inclusive bounds of every cell
+        that may be an obstacle; ``None`` = the whole grid), or around ``changed`` (inclusive
+        bounds of every cell changed since the last refresh); see
+        :func:`~mbotd.slam.point_field.refresh_bounds`.
 
-        Exact, not approximate: cells farther than the clamp distance from the window see no
-        obstacle and keep ``far_logp``, so only the window grown by the clamp is recomputed.
+        Exact, not approximate: cells farther than the clamp distance from every obstacle, or
+        from every change, keep the value they hold.
         """
+        from mbotd.slam.point_field import refresh_bounds
+
         h, w = grid.log_odds.shape
-        if window is None:
-            x0, y0, x1, y1 = 0, 0, w, h
-        else:
-            m = self.margin_cells
-            x0 = max(0, int(window[0]) - m)
-            y0 = max(0, int(window[1]) - m)
-            x1 = min(w, int(window[2]) + 1 + m)
-            y1 = min(h, int(window[3]) + 1 + m)
-            if x1 <= x0 or y1 <= y0:
-                return
-        _field_window(grid.log_odds, int(threshold), x0, y0, x1, y1, self.table, self.padded)
+        bounds = refresh_bounds(w, h, self.margin_cells, window, changed)
+        if bounds is None:
+            return
+        (x0, y0, x1, y1), (ox0, oy0, ox1, oy1) = bounds
+        _field_window(grid.log_odds, int(threshold), x0, y0, x1, y1, self.table, self.padded,
+                      ox0, oy0, ox1, oy1)
 
 
 def likelihood_field(grid: OccupancyGrid, params: SensorModelParams) -> LikelihoodField:

@@ -202,8 +202,9 @@ class Mapper:
 
     Holds the per-cell stamps that enforce one hit and one miss per cell per scan, the per-cell
     hit centroids (``mean_x``, ``mean_y`` in cell units within the cell, ``count`` hits, capped
-    at ``params.centroid_window``; 0.5 and 0 where nothing was hit) and the bounding box of every
-    cell it has touched (the distance field only needs recomputing there).
+    at ``params.centroid_window``; 0.5 and 0 where nothing was hit), the bounding box of every
+    cell it has touched (``bbox``) and of those the last scan touched (``last_bbox``: the
+    likelihood field only needs recomputing around it).
     Not thread-safe: one caller at a time.
     """
 
@@ -229,6 +230,8 @@ class Mapper:
         if known.size:
             self.bbox[:] = (known[:, 1].min(), known[:, 0].min(),
                             known[:, 1].max(), known[:, 0].max())
+        self.last_bbox: I64 = np.array([grid.width, grid.height, -1, -1], dtype=np.int64)
+        """Inclusive (x0, y0, x1, y1) of the cells the last update touched (empty: x1 < x0)."""
 
     def update(self, geom: ScanGeometry, pose: Pose) -> int:
         """Integrate a scan whose end-frame geometry is placed at ``pose`` (the lidar's robot
@@ -239,16 +242,20 @@ class Mapper:
         r = geom.r
         self.last_hits = int(np.count_nonzero((r >= p.min_range) & (r <= p.max_range)))
         self._known[0] = 0
+        self.last_bbox[:] = (g.width, g.height, -1, -1)
         flips = int(_map_scan(
             g.log_odds, self._stamp_hit, self._stamp_miss, self._stamp,
             float(g.origin_x), float(g.origin_y), float(g.resolution),
             float(pose.x), float(pose.y), float(pose.theta),
             geom.ox, geom.oy, geom.dx, geom.dy, geom.r,
             int(p.hit), int(p.miss), float(p.min_range), float(p.max_range),
-            float(p.no_return_range), self.obstacle_threshold, self.bbox,
+            float(p.no_return_range), self.obstacle_threshold, self.last_bbox,
             self.mean_x, self.mean_y, self.count, int(p.centroid_window), self._known,
         ))
         self.last_known_changes = int(self._known[0])
+        if self.last_bbox[2] >= self.last_bbox[0]:
+            b, lb = self.bbox, self.last_bbox
+            b[:] = (min(b[0], lb[0]), min(b[1], lb[1]), max(b[2], lb[2]), max(b[3], lb[3]))
         return flips
 
     def centroids(self) -> tuple[F32, F32, U16]:

@@ -270,17 +270,23 @@ def _cell_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int,
 @kernel
 def _fill_segments(log_odds: I8, thr: int, x0: int, y0: int, x1: int, y1: int, cap: float,
                    mean_x: F32, mean_y: F32, count: U16, use_centroids: bool,
-                   unknown_far: bool, segs: F32, out: F32, changed: U8) -> None:
-    """Write, for each cell of the window, the segment of its nearest obstacle cell into the
-    padded ``out`` (one-cell border; point coordinates shifted by +1 to match), or the far
-    sentinel: no obstacle within the clamp, or (``unknown_far``) a never-observed cell.
-    ``changed[j, i]`` (window-relative) says whether the cell's entry differs from before."""
+                   unknown_far: bool, segs: F32, out: F32, changed: U8, ox0: int, oy0: int,
+                   ox1: int, oy1: int) -> None:
+    """Write, for each cell of the output window [ox0, ox1) x [oy0, oy1), the segment of its
+    nearest obstacle cell within the source window [x0, x1) x [y0, y1) into the padded ``out``
+    (one-cell border; point coordinates shifted by +1 to match), or the far sentinel: no
+    obstacle within the clamp, or (``unknown_far``) a never-observed cell. ``changed[j, i]``
+    (source-window-relative) says whether the cell's entry differs from before (0 outside the
+    output window)."""
     _cell_segments(log_odds, thr, x0, y0, x1, y1, mean_x, mean_y, count, use_centroids, segs)
     d2, near_x, near_y = _nearest_window(log_odds, thr, x0, y0, x1, y1, cap)
     ww = x1 - x0
     wh = y1 - y0
     for j in range(wh):
         for i in range(ww):
+            if not (ox0 <= x0 + i < ox1 and oy0 <= y0 + j < oy1):
+                changed[j, i] = 0
+                continue
             nx = near_x[j, i]
             if nx < 0 or (unknown_far and log_odds[y0 + j, x0 + i] == 0):
                 changed[j, i] = out[y0 + j + 1, x0 + i + 1, 0] != _FAR
@@ -387,6 +393,37 @@ def code_table(params: SensorModelParams) -> F64:
     return np.maximum(table, -1e6)
 
 
+def refresh_bounds(w: int, h: int, margin: int, window: tuple[int, int, int, int] | None,
+                   changed: tuple[int, int, int, int] | None = None
+                   ) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
+    """(source, output) windows, half-open (x0, y0, x1, y1), of a field refresh; None when
+    there is nothing to do. Shared by the cell and the point field.
+
+    - ``changed`` given (inclusive bounds of every cell whose inputs changed since the last
+      refresh; the rest of the field is up to date): the output is that box grown by the clamp
+      distance plus one cell (a cell's wall piece also depends on its neighbours), the source
+      the output grown by as much again (an output cell's nearest obstacle lies within the
+      clamp of it). The cost then follows the scan's own area, not the whole map's.
+    - else ``window`` (inclusive bounds of every cell that may be an obstacle): output and
+      source are that box grown by the clamp distance; ``None``: the whole grid.
+    """
+    if changed is not None:
+        if changed[2] < changed[0] or changed[3] < changed[1]:
+            return None
+        g = margin + 1
+        ox0, oy0 = max(0, int(changed[0]) - g), max(0, int(changed[1]) - g)
+        ox1, oy1 = min(w, int(changed[2]) + 1 + g), min(h, int(changed[3]) + 1 + g)
+        src = (max(0, ox0 - g), max(0, oy0 - g), min(w, ox1 + g), min(h, oy1 + g))
+        return src, (ox0, oy0, ox1, oy1)
+    if window is None:
+        return (0, 0, w, h), (0, 0, w, h)
+    x0, y0 = max(0, int(window[0]) - margin), max(0, int(window[1]) - margin)
+    x1, y1 = min(w, int(window[2]) + 1 + margin), min(h, int(window[3]) + 1 + margin)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return (x0, y0, x1, y1), (x0, y0, x1, y1)
+
+
 @dataclass(slots=True, eq=False)
 class PointField:
     """Nearest wall piece per cell, and the quantised distance raster scored from it, over a
@@ -447,25 +484,19 @@ class PointField:
 
     def refresh(self, grid: OccupancyGrid, threshold: int,
                 window: tuple[int, int, int, int] | None = None,
-                centroids: tuple[F32, F32, U16] | None = None) -> None:
-        """Recompute the nearest wall pieces from ``grid`` over ``window`` = (x0, y0, x1, y1),
-        inclusive bounds of every cell that may be an obstacle (``None``: the whole grid).
+                centroids: tuple[F32, F32, U16] | None = None,
+                changed: tuple[int, int, int, int] | None = None) -> None:
+        """Recompute the nearest wall pieces from ``grid``; see :func:`refresh_bounds` for
+        ``window`` (bounds of every possible obstacle) and ``changed`` (bounds of every cell
+        whose log-odds or centroid changed since the last refresh). Exact either way.
 
         ``centroids`` = (mean_x, mean_y, count) from the mapper; cell centres without them.
-        Exact, like the cell field's windowed refresh: cells farther than the clamp distance
-        from the window have no obstacle near enough to matter and keep the far sentinel.
         """
         h, w = grid.log_odds.shape
-        if window is None:
-            x0, y0, x1, y1 = 0, 0, w, h
-        else:
-            m = self.margin_cells
-            x0 = max(0, int(window[0]) - m)
-            y0 = max(0, int(window[1]) - m)
-            x1 = min(w, int(window[2]) + 1 + m)
-            y1 = min(h, int(window[3]) + 1 + m)
-            if x1 <= x0 or y1 <= y0:
-                return
+        bounds = refresh_bounds(w, h, self.margin_cells, window, changed)
+        if bounds is None:
+            return
+        (x0, y0, x1, y1), (ox0, oy0, ox1, oy1) = bounds
         if self.use_centroids and centroids is not None:
             mx, my, cnt = centroids
             if mx.shape != grid.log_odds.shape:
@@ -477,10 +508,11 @@ class PointField:
             my = mx
             cnt = np.zeros((1, 1), dtype=np.uint16)
             use = False
-        changed = np.empty((y1 - y0, x1 - x0), dtype=np.uint8)
+        moved = np.empty((y1 - y0, x1 - x0), dtype=np.uint8)
         _fill_segments(grid.log_odds, int(threshold), x0, y0, x1, y1, self.cap_cells2,
-                       mx, my, cnt, use, self.unknown_far, self.segs, self.pts, changed)
-        _rasterize(self.pts, x0, y0, x1, y1, changed, self.sub, self.clamp_cells, self.raster)
+                       mx, my, cnt, use, self.unknown_far, self.segs, self.pts, moved,
+                       ox0, oy0, ox1, oy1)
+        _rasterize(self.pts, x0, y0, x1, y1, moved, self.sub, self.clamp_cells, self.raster)
 
     def score(self, particles: F64, ex: F64, ey: F64, out: F64 | None = None) -> F64:
         """Summed endpoint log-likelihood per particle (``particles`` float64[N, 3])."""

@@ -16,10 +16,12 @@ the reported pose follows odometry from the last filtered pose.
 
 Likelihood field in SLAM mode: after a scan that changed it (flipped a cell between occupied
 and not, or, for the point field, moved any hit centroid or made a cell known), the field is
-recomputed (every
-``sensor.field_refresh_every`` such scans) over the bounding box of every cell the mapper has
-touched, grown by the field's clamp distance. That is exact: outside it no obstacle is near
-enough to matter. The cost is in ``bench/bench_slam.py``.
+recomputed (every ``sensor.field_refresh_every`` such scans) around the bounding box of the
+cells changed since the last refresh, grown by the field's clamp distance (and computed from
+obstacles up to twice that far). That is exact: farther out nothing the field depends on has
+changed. The cost follows the area one scan sees, not the whole map's (the whole map's bounding
+box made the refresh alone 110-170 ms per scan at the end of a 60 m x 50 m building log). The
+cost is in ``bench/bench_slam.py``.
 
 A :class:`Slam` is plain Python and not thread-safe: one caller (the SLAM executor thread) at
 a time. The grid's array is updated in place; publish :meth:`Slam.map_snapshot` copies.
@@ -133,6 +135,8 @@ class Slam:
         self._field: LikelihoodField | PointField | None = None
         self._field_has_obstacles = False
         self._scans_since_refresh = 0
+        self._dirty: list[int] | None = None
+        """Inclusive bounds of the cells changed since the last field refresh (None: none)."""
         self.pf = ParticleFilter(params.filter, params.action, params.sensor, rng)
         self._odom_ref: Pose | None = None
         self._force_sensor = True
@@ -264,6 +268,12 @@ class Slam:
             assert self._mapper is not None
             flips = self._mapper.update(geom, pose)
             map_updated = True
+            lb = self._mapper.last_bbox
+            if lb[2] >= lb[0]:
+                d = self._dirty
+                self._dirty = [int(v) for v in lb] if d is None else [
+                    min(d[0], int(lb[0])), min(d[1], int(lb[1])),
+                    max(d[2], int(lb[2])), max(d[3], int(lb[3]))]
             # The point field also changes when a centroid moves (any return) and when a cell
             # becomes known (its unknown rule is applied at refresh).
             changed = flips > 0
@@ -280,22 +290,27 @@ class Slam:
                           refreshed)
 
     def refresh_field(self) -> None:
-        """Recompute the likelihood field over the mapped area now."""
+        """Bring the likelihood field up to date with the map now: around the cells changed
+        since the last refresh (SLAM mode), else over the whole grid. Exact either way."""
         if self._field is None:
             return
         thr = self.params.sensor.obstacle_threshold
-        window: tuple[int, int, int, int] | None = None
+        changed: tuple[int, int, int, int] | None = None
         if self._mapper is not None:
-            b = self._mapper.bbox
-            if b[2] < b[0]:
+            if self._dirty is None:
                 return
-            window = (int(b[0]), int(b[1]), int(b[2]), int(b[3]))
-            sub = self._grid.log_odds[window[1]:window[3] + 1, window[0]:window[2] + 1]
-            self._field_has_obstacles = bool(np.any(sub > thr))
+            d = self._dirty
+            changed = (d[0], d[1], d[2], d[3])
+            self._dirty = None
+            if not self._field_has_obstacles:
+                # Only the changed cells can have brought the first obstacle. (Once there are
+                # obstacles the flag stays: a field with none left scores every particle alike.)
+                sub = self._grid.log_odds[d[1]:d[3] + 1, d[0]:d[2] + 1]
+                self._field_has_obstacles = bool(np.any(sub > thr))
         else:
             self._field_has_obstacles = bool(np.any(self._grid.log_odds > thr))
         if isinstance(self._field, PointField):
-            self._field.refresh(self._grid, thr, window, self._centroids())
+            self._field.refresh(self._grid, thr, None, self._centroids(), changed=changed)
         else:
-            self._field.refresh(self._grid, thr, window)
+            self._field.refresh(self._grid, thr, None, changed=changed)
         self._scans_since_refresh = 0

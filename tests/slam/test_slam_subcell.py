@@ -168,6 +168,42 @@ def test_windowed_refresh_equals_a_full_recompute_as_the_map_grows() -> None:
     assert np.any(field.raster < 255)
 
 
+def test_refresh_around_each_scans_changes_equals_a_full_recompute() -> None:
+    """Refreshing only around the cells each scan touched (Mapper.last_bbox), scan after
+    scan, gives the same point field and cell field as computing them whole from the map."""
+    from mbotd.slam.distance import LikelihoodField, likelihood_field
+
+    world = box_world(6.0, 4.0, boxes=[(0.6, 0.5, 1.0, 1.4), (2.4, 2.2, 3.4, 2.5),
+                                       (4.2, 0.3, 4.4, 2.0)])
+    sp = SensorModelParams()
+    g = OccupancyGrid.empty(160, 120, 0.05, -1.0, -1.0)
+    mapper = Mapper(g, MappingParams())
+    field = PointField.empty(g, sp)
+    cell = LikelihoodField.empty(g, sp)
+    # A path that keeps seeing new space, so every scan changes a different part of the map;
+    # a short lidar range keeps each scan's box well inside the map.
+    path = UnicyclePath(Pose(0.4, 0.3, 0.2), ((6.0, 0.35, 0.12),))
+    boxes = []
+    for k in range(10):
+        scan = simulate_scan(world, path, k * 180_000_000, 180_000_000, n_beams=90,
+                             max_range=2.0)
+        a, b = path.pose_at(int(scan.times[0])), path.pose_at(int(scan.times[-1]))
+        mapper.update(scan_geometry(scan, a, b), b.pose)
+        lb = tuple(int(v) for v in mapper.last_bbox)
+        boxes.append(lb)
+        field.refresh(g, sp.obstacle_threshold, None, mapper.centroids(), changed=lb)
+        cell.refresh(g, sp.obstacle_threshold, changed=lb)
+        full = point_field(g, sp, mapper.centroids())
+        np.testing.assert_array_equal(field.pts, full.pts)
+        np.testing.assert_array_equal(field.raster, full.raster)
+        np.testing.assert_array_equal(cell.padded, likelihood_field(g, sp).padded)
+    # The scans' boxes are smaller than the mapped area: the test exercises partial refreshes.
+    bb = mapper.bbox
+    area = (bb[2] - bb[0] + 1) * (bb[3] - bb[1] + 1)
+    assert max((b[2] - b[0] + 1) * (b[3] - b[1] + 1) for b in boxes[3:]) < 0.9 * area
+    assert np.any(field.raster < 255)
+
+
 def test_the_kernel_scores_by_the_fields_distances_and_far_for_unknown_or_off_grid() -> None:
     y_wall = 1.6137
     g, mapper = _wall_grid(y_wall)
