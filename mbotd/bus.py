@@ -29,6 +29,7 @@ TOPICS: dict[str, type[m.Frame]] = {
     "slam/pose": m.Pose,
     "slam/map": m.GridMap,
     "slam/particles": m.Particles,
+    "slam/relocalize": m.Pose,
     "plan/goal": m.Goal,
     "plan/path": m.Path,
     "control/cmd_vel": m.CmdVel,
@@ -39,7 +40,8 @@ TOPICS: dict[str, type[m.Frame]] = {
     "status/*": m.Status,
 }
 
-# Driver outputs: what replay feeds back in to recompute everything else.
+# Driver outputs, and the requests SLAM takes from other tasks: what replay feeds back in to
+# recompute everything else.
 SOURCE_TOPICS: tuple[str, ...] = (
     "pico/telemetry",
     "pico/link",
@@ -47,6 +49,7 @@ SOURCE_TOPICS: tuple[str, ...] = (
     "lidar/link",
     "sim/true_pose",
     "sim/bumps",
+    "slam/relocalize",
 )
 
 

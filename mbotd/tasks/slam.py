@@ -15,6 +15,14 @@ Mapping places scans at the given poses as they are, so from ground truth the ma
 the world frame (``slam.initial_pose`` plays no part), and ``slam/pose`` is the true pose at
 each scan's end. That mode exists to test the mapper apart from odometry and localization;
 only the simulator, or the replay of a simulated recording, publishes ``sim/true_pose``.
+
+Relocalization on request: a Pose on ``slam/relocalize`` (when the bus declares it) is applied
+before the next scan's update: finite x, y, theta re-initialise the cloud around that pose
+(``filter.init_std_*``); a NaN x spreads it over the map's free cells again (global
+localization, localization mode only: elsewhere the map is the one being built and the request
+is refused with a warning on ``status/slam``). A caller that finds the estimate wrong (an
+event whose plan fails, or whose scans stop fitting the map) asks for it; the frame is
+recorded and fed again by replay, so a replayed run relocalizes at the same scan.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mbotd import messages as m
-from mbotd.bus import Policy, Subscription
+from mbotd.bus import Policy, Subscription, TopicError
 from mbotd.fusion import Pose2, PoseHistory
 from mbotd.runtime import TaskContext
 from mbotd.slam.config import SlamConfig
@@ -65,6 +73,8 @@ def _read_true_pose(f: m.Frame) -> Stamped | None:
 
 ODOMETRY = PoseSource("odom", "odom", _read_odometry)
 GROUND_TRUTH = PoseSource("truth", "sim/true_pose", _read_true_pose, simulated=True)
+
+RELOCALIZE_TOPIC = "slam/relocalize"
 
 # Scans spanning this long with not a single pose from a simulated source mean it is absent
 # (a replay without it, or no simulator): fail rather than skip every scan in silence.
@@ -121,6 +131,13 @@ async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
     bus = ctx.bus
     scans = bus.subscribe("lidar/scan", Policy.FIFO, maxsize=1, name="slam")
     poses = bus.subscribe(src.topic, Policy.FIFO, maxsize=1024, name="slam")
+    try:
+        requests: Subscription[m.Frame] | None = bus.subscribe(
+            RELOCALIZE_TOPIC, Policy.FIFO, maxsize=8, name="slam/relocalize")
+    except TopicError:
+        requests = None
+    relocalizations = 0
+    refused = ""
     history = PoseHistory(4096)
     samples: deque[Stamped] = deque(maxlen=4096)
     slam = build_slam(cfg, ctx.rng)
@@ -170,6 +187,11 @@ async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
         p1 = history.at(t1) or _clamped(history, t1)
         if p0 is None or p1 is None:
             continue
+        if requests is not None:
+            for _, req in requests.drain():
+                if isinstance(req, m.Pose):
+                    refused = relocalize(slam, req)
+                    relocalizations += not refused
         sc = Scan(scan.ranges, scan.angles, scan.times, robot.lidar_x, robot.lidar_y)
         s0, s1 = StampedPose(t0, *p0), StampedPose(t1, *p1)
         track = scan_track(samples, s0, s1)
@@ -194,7 +216,8 @@ async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
             ctx.publish("slam/particles", _particles(t1, particles_seq, slam, cfg.particles_shown))
             particles_seq += 1
         sp = result.spread
-        ctx.publish("status/slam", m.Status(t1, updates, "slam", "ok", cfg.mode, {
+        ctx.publish("status/slam", m.Status(t1, updates, "slam", "warn" if refused else "ok",
+                                            refused or cfg.mode, {
             "poses": src.name,
             "updates": updates,
             "skipped_scans": scans.dropped,
@@ -203,8 +226,31 @@ async def slam_task(ctx: TaskContext, source: PoseSource | None = None) -> None:
             "ess": float(result.ess),
             "match": float(result.match) if not math.isnan(result.match) else 0.0,
             "cluster_mass": float(result.cluster_mass),
+            "weighed": bool(result.sensor_updated),
+            "relocalizations": relocalizations,
             "update_ms": round(update_ms, 3),
         }))
+        refused = ""
+
+
+def relocalize(slam: Slam, request: m.Pose) -> str:
+    """Apply one ``slam/relocalize`` request: around its pose when finite, globally when ``x``
+    is NaN (localization mode only). Returns "" when applied, else why it was refused."""
+    from mbotd.slam.scan import Pose
+    from mbotd.slam.slam import SlamMode
+
+    if math.isnan(request.x):
+        if slam.mode is not SlamMode.LOCALIZATION:
+            return (f"slam/relocalize: global relocalization needs slam.mode = 'localization' "
+                    f"(mode is {slam.mode.value!r})")
+        slam.localize_globally()
+        return ""
+    if not (math.isfinite(request.x) and math.isfinite(request.y)
+            and math.isfinite(request.theta)):
+        return (f"slam/relocalize: pose ({request.x}, {request.y}, {request.theta}) is not "
+                "finite (NaN x asks for global relocalization)")
+    slam.reset_pose(Pose(float(request.x), float(request.y), float(request.theta)))
+    return ""
 
 
 def scan_track(samples: deque[Stamped], start: StampedPose, end: StampedPose) -> PoseTrack:
