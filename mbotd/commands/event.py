@@ -63,6 +63,13 @@ def print_table(s: Score) -> None:
         rows.append(("laps", str(s.laps)))
     if s.checkpoints_total is not None:
         rows.append(("checkpoints", f"{s.checkpoints_reached}/{s.checkpoints_total}"))
+    if "localized_s" in s.details:
+        d = s.details  # event 4
+        pos = _fmt(d.get("localization_error_m"), " cm", 100.0, 1)
+        head = _fmt(d.get("localization_heading_error_deg"), " deg", 1.0, 2)
+        rows += [("localized", _fmt(d["localized_s"], " s", 1.0, 2)),
+                 ("localization error", f"{pos}, {head}"),
+                 ("relocalizations", str(d.get("relocalizations")))]
     rows += [
         ("bumps", str(s.bumps)),
         ("final position error", _fmt(s.final_position_error_m, " cm", 100.0, 1)),
