@@ -45,10 +45,10 @@ def test_event2_every_checkpoint_without_bumps(tmp_path: Path) -> None:
     assert s.final_position_error_m is not None and s.final_position_error_m <= 0.1
 
 
-def test_event_cli_json_and_unavailable_events(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "4"],
+def test_event_cli_json_and_bad_arguments(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "5"],
                        capture_output=True, text=True, cwd=tmp_path)
-    assert r.returncode == 2 and "not yet available" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "invalid choice" in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "1",
                         "--world", "nowhere"], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and "nowhere" in r.stderr and "Traceback" not in r.stderr
