@@ -14,7 +14,8 @@ through SLAM once with the default parameters and the settings derived from the 
   accuracy; turning more than 10 degrees or less than 3) and long ones (the robot back at a
   place seen long before: what loop closure would fix);
 * wall time, the per-update cost (median, p90, first and last tenth of the log), and the
-  cost of one refresh of the likelihood field over the whole mapped window at the end;
+  cost of one refresh of the likelihood field over the whole mapped window at the end (SLAM
+  refreshes only around each scan's changes: this is what that avoids);
 
 then one JSON line with every figure.
 """
@@ -47,6 +48,7 @@ from mbotd.datasets.relations import (  # noqa: E402
     relation_error,
 )
 from mbotd.datasets.slam_log import log_slam_params, run_slam_log  # noqa: E402
+from mbotd.slam.point_field import PointField  # noqa: E402
 
 DEFAULT_LOG = ROOT.parent / "shared" / "datasets" / "mit-csail.clf"
 
@@ -149,15 +151,24 @@ def main() -> int:
     assert run.slam.mapper is not None
     bbox = run.slam.mapper.bbox
     window_cells = int((bbox[2] - bbox[0] + 1) * (bbox[3] - bbox[1] + 1))
+    # What one refresh over the whole mapped area costs (SLAM itself refreshes only around
+    # each scan's changes, so this is the cost it avoids).
+    fld = run.slam.field
+    grid = run.slam.grid
+    thr = run.slam.params.sensor.obstacle_threshold
+    win = (int(bbox[0]), int(bbox[1]), int(bbox[2]), int(bbox[3]))
     t_ref = time.perf_counter()
-    run.slam.refresh_field()
+    if isinstance(fld, PointField):
+        fld.refresh(grid, thr, win, run.slam.mapper.centroids())
+    elif fld is not None:
+        fld.refresh(grid, thr, win)
     refresh_ms = (time.perf_counter() - t_ref) * 1e3
     print(f"\ncost: wall {run.wall_s:.1f} s for {run.scans} scans ({run.sensor_updates} "
           f"weighed, {run.off_grid} off the grid); Slam.update median {np.median(cost):.1f} ms, "
           f"p90 {np.percentile(cost, 90):.1f} ms; first tenth {np.median(cost[:tenth]):.1f} "
           f"ms, last tenth {np.median(cost[-tenth:]):.1f} ms")
-    print(f"      field refresh over the final mapped window ({window_cells} cells): "
-          f"{refresh_ms:.0f} ms")
+    print(f"      one field refresh over the whole final mapped window ({window_cells} cells, "
+          f"what refreshing around each scan's changes avoids): {refresh_ms:.0f} ms")
     field = run.slam.field
     far = float(getattr(field, "far_logp", math.nan))
     table = getattr(field, "table", None)
