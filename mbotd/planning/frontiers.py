@@ -30,6 +30,7 @@ import numpy.typing as npt
 from numba import njit
 
 from mbotd.planning.costmap import CostMap
+from mbotd.planning.search import cost_to_all
 from mbotd.planning.segments import segment_cells
 
 __all__ = ["Frontier", "ExplorationGoal", "find_frontiers", "frontier_reach",
@@ -37,7 +38,6 @@ __all__ = ["Frontier", "ExplorationGoal", "find_frontiers", "frontier_reach",
 
 I8 = npt.NDArray[np.int8]
 I32 = npt.NDArray[np.int32]
-F64 = npt.NDArray[np.float64]
 B = npt.NDArray[np.bool_]
 
 
@@ -143,84 +143,6 @@ def _reach(log_odds: I8, free_threshold: int, labels: I32, keep: B, steps: int) 
     return owner
 
 
-@njit(cache=True, nogil=True)
-def _dijkstra(weights: F64, sx: int, sy: int) -> F64:
-    """Path cost (cells, step length times the entered cell's weight) from (sx, sy) to every
-    cell over allowed cells, 8-connected; a diagonal step needs both cells beside it allowed
-    (the planner's rule). Binary heap with lazy deletion."""
-    h, w = weights.shape
-    n = h * w
-    cost = np.full(n, np.inf)
-    wf = weights.ravel()
-    start = sy * w + sx
-    cost[start] = 0.0
-    cap = 8 * n + 1
-    hk = np.empty(cap, dtype=np.float64)
-    hn = np.empty(cap, dtype=np.int64)
-    size = 1
-    hk[0] = 0.0
-    hn[0] = start
-    diag = math.sqrt(2.0)
-    while size > 0:
-        key = hk[0]
-        c = hn[0]
-        size -= 1
-        if size > 0:
-            lk = hk[size]
-            ln = hn[size]
-            i = 0
-            while True:
-                ch = 2 * i + 1
-                if ch >= size:
-                    break
-                if ch + 1 < size and hk[ch + 1] < hk[ch]:
-                    ch += 1
-                if hk[ch] < lk:
-                    hk[i] = hk[ch]
-                    hn[i] = hn[ch]
-                    i = ch
-                else:
-                    break
-            hk[i] = lk
-            hn[i] = ln
-        if key > cost[c]:
-            continue
-        cy = c // w
-        cx = c - cy * w
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                if dx == 0 and dy == 0:
-                    continue
-                nx = cx + dx
-                ny = cy + dy
-                if nx < 0 or ny < 0 or nx >= w or ny >= h:
-                    continue
-                nc = ny * w + nx
-                if wf[nc] == np.inf:
-                    continue
-                step = 1.0
-                if dx != 0 and dy != 0:
-                    if wf[cy * w + nx] == np.inf or wf[ny * w + cx] == np.inf:
-                        continue
-                    step = diag
-                nk = key + step * wf[nc]
-                if nk < cost[nc] and size < cap:
-                    cost[nc] = nk
-                    i = size
-                    size += 1
-                    while i > 0:
-                        up = (i - 1) >> 1
-                        if hk[up] > nk:
-                            hk[i] = hk[up]
-                            hn[i] = hn[up]
-                            i = up
-                        else:
-                            break
-                    hk[i] = nk
-                    hn[i] = nc
-    return cost.reshape(h, w)
-
-
 def _sees(log_odds: I8, x0: int, y0: int, x1: int, y1: int, free_threshold: int) -> bool:
     """Whether every cell the segment between the two cell centres touches is free."""
     cells = segment_cells((x0 + 0.5, y0 + 0.5), (x1 + 0.5, y1 + 0.5))
@@ -308,7 +230,7 @@ def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[
         return None
     h, w = cmap.weights.shape
     owner = frontier_reach(g.log_odds, frontiers, reach_m, g.resolution, free_threshold)
-    cost = _dijkstra(np.ascontiguousarray(cmap.weights, dtype=np.float64), start[0], start[1])
+    cost = cost_to_all(cmap.weights, start)
     cand = (owner >= 0) & np.isfinite(cost)
     if exclude:
         yy, xx = np.mgrid[0:h, 0:w]

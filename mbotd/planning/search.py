@@ -24,7 +24,8 @@ import numpy.typing as npt
 
 from mbotd.planning.kernels import SQRT2, astar_kernel, escape_kernel
 
-__all__ = ["SearchWorkspace", "astar_cells", "escape_cells", "min_weight", "octile"]
+__all__ = ["SearchWorkspace", "astar_cells", "cost_to_all", "escape_cells", "min_weight",
+           "octile"]
 
 
 class SearchWorkspace:
@@ -104,6 +105,24 @@ def astar_cells(
     if not found:
         return None, math.inf, int(expanded)
     return np.stack((xs, ys), axis=1), float(cost), int(expanded)
+
+
+def cost_to_all(weights: npt.NDArray[np.float64], start: tuple[int, int],
+                workspace: SearchWorkspace | None = None) -> npt.NDArray[np.float64]:
+    """Path cost (cells, as :func:`astar_cells` counts it) from ``start`` to every cell; inf
+    where no path reaches. The same search and move rules as the planner's A*: a zero heuristic
+    and a goal off the grid make it a Dijkstra that runs until every reachable cell is closed.
+    """
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    ws = _workspace_for(workspace, w.size)
+    fb, ib = ws.fbuf, ws.ibuf
+    gen = ws.next_generation()
+    astar_kernel(w, int(start[0]), int(start[1]), -w.shape[1], -w.shape[0],
+                 fb[0], ib[0], ws.stamp, ib[1], fb[1], fb[2], ib[2], gen, 0.0)
+    closed = ws.stamp[:w.size] == 2 * gen + 1
+    out = np.full(w.size, np.inf)
+    out[closed] = fb[0][:w.size][closed]
+    return out.reshape(w.shape)
 
 
 def escape_cells(

@@ -367,3 +367,27 @@ def test_path_is_clear_detects_a_new_obstacle_on_a_segment_not_a_waypoint() -> N
     lo[cy, cx] = 100
     blocked = CostMap.build(OccupancyGrid(lo, -1.0, -1.0, 0.05), cmap.params)
     assert not path_is_clear(blocked, r.waypoints)
+
+
+def test_cost_to_all_equals_astar_to_each_goal() -> None:
+    """The exploration's one-to-all search is the planner's A* with no heuristic and no goal:
+    its cost to any cell equals the A* cost there, and it is inf exactly where A* finds none."""
+    from mbotd.planning.search import cost_to_all
+
+    grid = maze_grid(np.random.default_rng(3), 60, 50, 8, wall=1, loops=0.2)
+    cm = CostMap.build(grid, PlannerParams(robot_radius=0.1))
+    ys, xs = np.nonzero(np.isfinite(cm.weights))
+    rng = np.random.default_rng(0)
+    s = int(rng.integers(len(xs)))
+    start = (int(xs[s]), int(ys[s]))
+    cost = cost_to_all(cm.weights, start)
+    assert cost[start[1], start[0]] == 0.0
+    ws = SearchWorkspace(cm.weights.size)
+    for k in rng.integers(len(xs), size=25):
+        goal = (int(xs[k]), int(ys[k]))
+        cells, c, _ = astar_cells(cm.weights, start, goal, ws)
+        if cells is None:
+            assert cost[goal[1], goal[0]] == math.inf
+        else:
+            assert cost[goal[1], goal[0]] == pytest.approx(c, rel=1e-12, abs=1e-9)
+    assert np.all(np.isinf(cost[~np.isfinite(cm.weights)]))
