@@ -37,6 +37,12 @@ class GuiParams:
                                               "range": (0, 65535)})
 
 
+FRONTIER_MIN_M = 0.25
+"""Frontiers shorter than this are not drawn (event 3's default ``event.frontier_min_m``)."""
+FRONTIER_CELLS_SHOWN = 4000
+"""Frontier cells sent to the page at most (largest frontiers first)."""
+
+
 class GuiState:
     """The latest of everything the page draws, kept from bus subscriptions."""
 
@@ -50,6 +56,7 @@ class GuiState:
         self.latest: dict[str, m.Frame] = {}
         self.status: dict[str, m.Status] = {}
         self.goal_seq = 0
+        self._frontiers: tuple[int, list[list[float]]] = (-1, [])
 
     def poll(self) -> None:
         for topic, sub in self.subs.items():
@@ -95,6 +102,7 @@ class GuiState:
         path = self.latest.get("plan/path")
         if isinstance(path, m.Path):
             out["path"] = np.round(np.column_stack((path.x, path.y)), 3).tolist()
+        out["frontiers"] = self.frontiers()
         bumps = self.latest.get("sim/bumps")
         if isinstance(bumps, m.Bump):
             out["bumps"] = bumps.count
@@ -102,6 +110,28 @@ class GuiState:
                                 "data": {k: _jsonable(v) for k, v in s.data.items()}}
                          for name, s in sorted(self.status.items())}
         return out
+
+    def frontiers(self) -> list[list[float]]:
+        """Centres of the frontier cells of the latest map (free cells beside unknown ones,
+        in frontiers of at least ``FRONTIER_MIN_M``; event 3 explores towards them), at most
+        ``FRONTIER_CELLS_SHOWN``; recomputed only when a new map arrives."""
+        f = self.latest.get("slam/map")
+        if not isinstance(f, m.GridMap):
+            return []
+        if self._frontiers[0] != f.seq:
+            from mbotd.planning.frontiers import find_frontiers
+
+            fr = find_frontiers(f.log_odds, f.origin_x, f.origin_y, f.resolution,
+                                min_cells=max(1, math.ceil(FRONTIER_MIN_M / f.resolution)))
+            pts: list[list[float]] = []
+            for fz in fr:
+                xs = f.origin_x + (fz.xs + 0.5) * f.resolution
+                ys = f.origin_y + (fz.ys + 0.5) * f.resolution
+                pts.extend(np.round(np.column_stack((xs, ys)), 3).tolist())
+                if len(pts) >= FRONTIER_CELLS_SHOWN:
+                    break
+            self._frontiers = (f.seq, pts[:FRONTIER_CELLS_SHOWN])
+        return self._frontiers[1]
 
     def goal(self, t: int, body: dict[str, Any]) -> m.Goal:
         x, y = float(body["x"]), float(body["y"])

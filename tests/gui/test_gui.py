@@ -76,3 +76,27 @@ def test_gui_serves_state_map_and_takes_goals(tmp_path: Path) -> None:
     assert got["404"] == 404
     f = got["frame"]
     assert isinstance(f, m.Goal) and (f.x, f.y, f.theta) == (1.5, -0.25, 0.5)
+
+
+def test_state_carries_the_frontier_cells_of_the_latest_map() -> None:
+    from mbotd.bus import Bus
+    from mbotd.gui import GuiState
+
+    lo = np.full((20, 30), -50, dtype=np.int8)
+    lo[:, 20:] = 0  # never seen east of x = 20: a 20-cell frontier along x = 19
+    lo[5, 3] = 0    # one unseen cell: a frontier of 4 cells, below the 0.25 m minimum
+    bus = Bus()
+    gui = GuiState(bus)
+    bus.publish("slam/map", m.GridMap(1, 7, lo, 1.0, 2.0, 0.05, 0))
+    gui.poll()
+    pts = np.array(gui.state_json()["frontiers"])
+    assert pts.shape == (20, 2)
+    np.testing.assert_allclose(pts[:, 0], 1.0 + 19.5 * 0.05)
+    np.testing.assert_allclose(np.sort(pts[:, 1]), 2.0 + (np.arange(20) + 0.5) * 0.05)
+    # Recomputed only for a new map; a fully known map has none.
+    assert gui.frontiers() is gui.frontiers()
+    known = lo.copy()
+    known[known == 0] = -50
+    bus.publish("slam/map", m.GridMap(2, 8, known, 1.0, 2.0, 0.05, 0))
+    gui.poll()
+    assert gui.state_json()["frontiers"] == []
