@@ -445,13 +445,24 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
             return await ctx.clock.run_blocking(ctx.executor, core.look, mp, sp.x, sp.y)
 
         _progress(out, "event 3: exploring")
+        confirming = False
+        excluded = 0
         while ctx.clock.now_ns() < deadline:
             goal, n_frontiers, _ = await look()
+            if goal is None and not confirming:
+                # Before calling the map complete: a fresh map, and the goals that failed
+                # (often only against a map a scan newer than the one they were chosen on)
+                # allowed again. Frontiers given up stay given up.
+                confirming = True
+                core.exclude.clear()
+                await ctx.clock.sleep(params.explore_replan_s)
+                continue
             if goal is None:
                 explored = True
                 _progress(out, f"  explored at {(ctx.clock.now_ns() - t0) / 1e9:.1f} s "
                                f"({legs} legs, {n_frontiers} frontiers left unreachable)")
                 break
+            confirming = False
             ctx.publish("plan/goal", m.Goal(ctx.clock.now_ns(), seq, goal.x, goal.y, math.nan))
             legs += 1
             outcome = "timeout"
@@ -468,6 +479,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                 next_look = ctx.clock.now_ns() + int(params.explore_replan_s * 1e9)
             if outcome == "failed":
                 core.exclude.append((goal.x, goal.y))
+                excluded += 1
                 await ctx.clock.sleep(0.5)
             elif outcome == "arrived":
                 # Arriving must reveal the frontier; if it is still there, it cannot be seen
@@ -498,7 +510,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
         score.completed = explored and result == "arrived"
         score.reason = failed
         score.details["legs"] = legs
-        score.details["excluded_goals"] = len(core.exclude)
+        score.details["excluded_goals"] = excluded
         score.details["frontiers_given_up"] = core.given_up
         _final(score, watch, home.x, home.y, home.theta)
         return score

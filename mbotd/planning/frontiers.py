@@ -214,13 +214,16 @@ def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[
                      reach_m: float, free_threshold: int = 0,
                      exclude: list[tuple[float, float]] | None = None,
                      exclude_radius_m: float = 0.0,
-                     max_checks: int = 400) -> ExplorationGoal | None:
+                     max_checks: int = 400,
+                     min_clearance_m: float | None = None) -> ExplorationGoal | None:
     """The cheapest goal serving any of ``frontiers`` (see the module docstring), or None
     when none can be reached: exploration is then complete.
 
     ``exclude``: goals given before that led nowhere (the planner failed, or arriving did not
     shrink the frontier); cells within ``exclude_radius_m`` of one are not chosen again.
     ``max_checks``: how many of the cheapest candidates are tried for a line of sight.
+    ``min_clearance_m``: a goal's least distance to an obstacle or unknown cell (default the
+    planner's robot radius plus one cell).
     """
     if not frontiers:
         return None
@@ -232,6 +235,11 @@ def exploration_goal(cmap: CostMap, robot: tuple[float, float], frontiers: list[
     owner = frontier_reach(g.log_odds, frontiers, reach_m, g.resolution, free_threshold)
     cost = cost_to_all(cmap.weights, start)
     cand = (owner >= 0) & np.isfinite(cost)
+    # A margin over the planner's own limit: the planner plans on its latest map, which may
+    # have moved a wall by a cell since this one; a goal on the limit would then be refused.
+    margin = cmap.params.robot_radius + g.resolution if min_clearance_m is None \
+        else min_clearance_m
+    cand &= cmap.distance >= margin
     if exclude:
         yy, xx = np.mgrid[0:h, 0:w]
         wx = g.origin_x + (xx + 0.5) * g.resolution
