@@ -144,7 +144,8 @@ class _Flaser:
     odom: Pose
 
 
-def _number(tok: str, where: str, what: str) -> float:
+def number_field(tok: str, where: str, what: str) -> float:
+    """A finite number from one text field, else a UserError naming where and which field."""
     try:
         v = float(tok)
     except ValueError:
@@ -180,7 +181,7 @@ def _numbers(toks: list[str], where: str, what: str) -> F64:
     try:
         a = np.array([float(t) for t in toks], dtype=np.float64)
     except ValueError:
-        a = np.array([_number(t, where, f"{what} {i + 1}") for i, t in enumerate(toks)])
+        a = np.array([number_field(t, where, f"{what} {i + 1}") for i, t in enumerate(toks)])
     if not np.all(np.isfinite(a)):
         i = int(np.flatnonzero(~np.isfinite(a))[0])
         raise UserError(f"{where}: {what} {i + 1}: expected a finite number, found {toks[i]!r}")
@@ -188,7 +189,7 @@ def _numbers(toks: list[str], where: str, what: str) -> F64:
 
 
 def _pose(toks: list[str], where: str, what: str) -> Pose:
-    x, y, th = (_number(t, where, f"{what} {n}") for t, n in zip(toks, ("x", "y", "theta"),
+    x, y, th = (number_field(t, where, f"{what} {n}") for t, n in zip(toks, ("x", "y", "theta"),
                                                                  strict=True))
     return Pose(x, y, th)
 
@@ -207,7 +208,7 @@ def _parse_flaser(tok: list[str], where: str, lineno: int) -> _Flaser:
     _pose(tok[k:k + 3], where, "FLASER")
     odom = _pose(tok[k + 3:k + 6], where, "FLASER odom")
     t_ns = timestamp_ns(tok[k + 6], where, "FLASER ipc_timestamp")
-    _number(tok[k + 8], where, "FLASER logger_timestamp")
+    number_field(tok[k + 8], where, "FLASER logger_timestamp")
     return _Flaser(lineno, t_ns, ranges, odom)
 
 
@@ -216,16 +217,16 @@ def _parse_robotlaser1(tok: list[str], where: str, lineno: int) -> LaserRecord:
     if len(tok) < 9:
         raise UserError(f"{where}: ROBOTLASER1: expected at least 9 fields ({head} n ...), "
                         f"found {len(tok)}")
-    _number(tok[1], where, "ROBOTLASER1 laser_type")
-    start = _number(tok[2], where, "ROBOTLASER1 start_angle")
-    _number(tok[3], where, "ROBOTLASER1 fov")
-    res = _number(tok[4], where, "ROBOTLASER1 angular_res")
-    max_range = _number(tok[5], where, "ROBOTLASER1 max_range")
+    number_field(tok[1], where, "ROBOTLASER1 laser_type")
+    start = number_field(tok[2], where, "ROBOTLASER1 start_angle")
+    number_field(tok[3], where, "ROBOTLASER1 fov")
+    res = number_field(tok[4], where, "ROBOTLASER1 angular_res")
+    max_range = number_field(tok[5], where, "ROBOTLASER1 max_range")
     if max_range <= 0:
         raise UserError(f"{where}: ROBOTLASER1 max_range: expected a range > 0, found "
                         f"{tok[5]!r}")
-    _number(tok[6], where, "ROBOTLASER1 accuracy")
-    _number(tok[7], where, "ROBOTLASER1 remission_mode")
+    number_field(tok[6], where, "ROBOTLASER1 accuracy")
+    number_field(tok[7], where, "ROBOTLASER1 remission_mode")
     n = _count(tok[8], where, "ROBOTLASER1 beam count")
     if len(tok) < 10 + n:
         raise UserError(f"{where}: ROBOTLASER1 with {n} ranges: expected a remission count "
@@ -244,9 +245,9 @@ def _parse_robotlaser1(tok: list[str], where: str, lineno: int) -> LaserRecord:
     laser_w = _pose(tok[k:k + 3], where, "ROBOTLASER1 laser")
     robot = _pose(tok[k + 3:k + 6], where, "ROBOTLASER1 robot")
     for i, name in enumerate(("tv", "rv", "forward_safety", "side_safety", "turn_axis")):
-        _number(tok[k + 6 + i], where, f"ROBOTLASER1 {name}")
+        number_field(tok[k + 6 + i], where, f"ROBOTLASER1 {name}")
     t_ns = timestamp_ns(tok[k + 11], where, "ROBOTLASER1 ipc_timestamp")
-    _number(tok[k + 13], where, "ROBOTLASER1 logger_timestamp")
+    number_field(tok[k + 13], where, "ROBOTLASER1 logger_timestamp")
     # The mounting: the laser's logged pose seen from the robot's.
     c, s = math.cos(robot.theta), math.sin(robot.theta)
     dx, dy = laser_w.x - robot.x, laser_w.y - robot.y
@@ -262,7 +263,7 @@ def _param(tok: list[str], where: str, params: dict[str, str]) -> None:
                         f"fields")
     params[tok[1]] = tok[2]
     if tok[1] in _FLASER_PARAMS:
-        _number(tok[2], where, f"PARAM {tok[1]}")
+        number_field(tok[2], where, f"PARAM {tok[1]}")
 
 
 def parse_carmen(lines: Iterable[str], source: str = "<text>",

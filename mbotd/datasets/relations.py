@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from mbotd.datasets.carmen import timestamp_ns
+from mbotd.datasets.carmen import number_field, timestamp_ns
 from mbotd.errors import UserError
 
 F64 = npt.NDArray[np.float64]
@@ -107,13 +107,7 @@ def parse_relations(lines: Iterable[str], source: str = "<text>") -> list[Relati
         t2 = timestamp_ns(tok[1], where, "t2")
         vals: list[float] = []
         for name, t in zip(names[2:], tok[2:], strict=True):
-            try:
-                v = float(t)
-            except ValueError:
-                raise UserError(f"{where}: {name}: expected a number, found {t!r}") from None
-            if not math.isfinite(v):
-                raise UserError(f"{where}: {name}: expected a finite number, found {t!r}")
-            vals.append(v)
+            vals.append(number_field(t, where, name))
         x, y, z, roll, pitch, yaw = vals
         for name, v in (("z", z), ("roll", roll), ("pitch", pitch)):
             if abs(v) > 1e-9:
