@@ -85,6 +85,7 @@ def update_cost(recording: str) -> dict[str, float]:
     """Median wall time of Slam.update over a recording's scans (odometry tracks as in the
     task), point field and cell field, N = 1000 particles."""
     from mbotd.slam.params import SensorModelParams, SlamParams
+    from mbotd.slam.point_field import PointField
     from mbotd.slam.scan import PoseTrack, Scan, StampedPose
     from mbotd.slam.slam import Slam
 
@@ -124,9 +125,19 @@ def update_cost(recording: str) -> dict[str, float]:
                 slam.update(scan, a, b, track)
                 times.append((time.perf_counter() - w0) * 1e3)
         out[f"update_ms_{name}"] = round(statistics.median(times), 3)
+        # One refresh over the whole mapped window (SLAM refreshes only around each scan's
+        # changes; this is the most a scan could cost).
+        mapper, fld = slam.mapper, slam.field
+        assert mapper is not None and fld is not None
+        bb = mapper.bbox
+        win = (int(bb[0]), int(bb[1]), int(bb[2]), int(bb[3]))
+        thr = params.sensor.obstacle_threshold
         w0 = time.perf_counter()
         for _ in range(20):
-            slam.refresh_field()
+            if isinstance(fld, PointField):
+                fld.refresh(slam.grid, thr, win, mapper.centroids())
+            else:
+                fld.refresh(slam.grid, thr, win)
         out[f"refresh_ms_{name}"] = round((time.perf_counter() - w0) / 20 * 1e3, 3)
     return out
 
@@ -191,7 +202,8 @@ def main() -> int:
     if cost:
         print(f"Slam.update on the event-1 scans, N = 1000, median: point field "
               f"{cost['update_ms_point']} ms, cell field {cost['update_ms_cell']} ms; field "
-              f"refresh {cost['refresh_ms_point']} / {cost['refresh_ms_cell']} ms")
+              f"refresh over the whole mapped window {cost['refresh_ms_point']} / "
+              f"{cost['refresh_ms_cell']} ms")
     for r in rows:
         r.pop("recording", None)
     print(json.dumps({"overrides": args.overrides, "runs": rows, "summary": summary,
