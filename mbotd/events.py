@@ -362,9 +362,9 @@ def event2_task(score: Score, params: EventParams, checkpoints: list[tuple[float
 class _Frontiers:
     """The exploration core over the latest SLAM map, as the event task calls it.
 
-    Frontiers the robot gave up on (it stood by one and it was still there: it cannot be seen
-    from where the robot can go) are remembered by their cells and ignored from then on; goals
-    the planner failed to reach are excluded (0.15 m around them).
+    Frontiers the robot gave up on (it stood by one twice, from two places, and it was still
+    there: it cannot be seen from where the robot can go) are remembered by their cells and
+    ignored from then on; goals the planner failed to reach are excluded (0.15 m around them).
     """
 
     def __init__(self, params: EventParams, planning: Any) -> None:
@@ -372,6 +372,8 @@ class _Frontiers:
         self.planning = planning
         self.exclude: list[tuple[float, float]] = []
         self.abandoned: set[int] = set()
+        self.suspect: set[int] = set()
+        """Cells of frontiers that stayed once after an arrival (given up the second time)."""
         self.given_up = 0
 
     def _frontiers(self, g: Any) -> list[Any]:
@@ -413,14 +415,33 @@ class _Frontiers:
         cx, cy = g.world_to_cell(x, y)
         return int(owner[cy, cx]) if g.in_grid(cx, cy) else -1
 
-    def give_up(self, view: Any, x: float, y: float) -> None:
-        """Ignore from now on the frontier a goal at (x, y) serves."""
+    @staticmethod
+    def cells(view: Any, k: int) -> set[int]:
+        """Flat cell indices of frontier ``k`` of a view."""
         g, fr, _ = view
+        f = fr[k]
+        return set((f.ys.astype(np.int64) * g.width + f.xs).tolist())
+
+    def arrived(self, view: Any, x: float, y: float, target: set[int]) -> None:
+        """After arriving at a goal at (x, y) chosen for the frontier ``target`` (its cells
+        then): if the frontier the goal serves now is still that one (at least half of the
+        smaller of the two in common; arriving often reveals a corridor whose new frontier the
+        goal then serves, and that one is left alone), it was not seen from here. The first
+        time, the goal is excluded so the next one looks from elsewhere; the second time, the
+        frontier is given up for the rest of the run."""
         k = self.served(view, x, y)
-        if k >= 0:
-            f = fr[k]
-            self.abandoned.update((f.ys.astype(np.int64) * g.width + f.xs).tolist())
+        if k < 0:
+            return
+        now = self.cells(view, k)
+        if len(now & target) * 2 < min(len(now), len(target)):
+            return
+        if len(now & self.suspect) * 2 >= min(len(now), len(self.suspect) or 1):
+            self.abandoned.update(now)
+            self.suspect -= now
             self.given_up += 1
+        else:
+            self.suspect |= now
+            self.exclude.append((x, y))
 
 
 def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
@@ -448,7 +469,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
         confirming = False
         excluded = 0
         while ctx.clock.now_ns() < deadline:
-            goal, n_frontiers, _ = await look()
+            goal, n_frontiers, chosen_on = await look()
             if goal is None and not confirming:
                 # Before calling the map complete: a fresh map, and the goals that failed
                 # (often only against a map a scan newer than the one they were chosen on)
@@ -463,6 +484,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                                f"({legs} legs, {n_frontiers} frontiers left unreachable)")
                 break
             confirming = False
+            target = core.cells(chosen_on, goal.frontier)
             ctx.publish("plan/goal", m.Goal(ctx.clock.now_ns(), seq, goal.x, goal.y, math.nan))
             legs += 1
             outcome = "timeout"
@@ -486,7 +508,7 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                 # from where the robot can go: give it up.
                 await ctx.clock.sleep(0.5)
                 _, _, view = await look()
-                core.give_up(view, goal.x, goal.y)
+                core.arrived(view, goal.x, goal.y, target)
             seq += 1
         result = "timeout"
         if explored:

@@ -152,7 +152,7 @@ class SensorModelParams:
     """Beams longer than this (m), and no-returns, are not scored (Thrun: z_max)."""
     beam_stride: int = 1
     """Score every k-th usable beam only (1 = all)."""
-    effective_beams: float = 100.0
+    effective_beams: float = 200.0
     """Tempering: the summed log-likelihood is scaled by ``effective_beams / beams_scored``.
 
     Neighbouring beams are far from independent; treating 360 of them as independent makes the
