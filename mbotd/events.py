@@ -923,13 +923,19 @@ def _event4_config(config: Config, cfg: Config, w: Any, name: str) -> tuple[Conf
 
 
 def _map_file(w: Any) -> str:
-    """The map file of a world: its TOML's ``map`` (beside it), or the bare map it was loaded
-    from."""
+    """The map of a world for ``slam.map``: ``world:NAME`` for a shipped world (portable: a
+    recording made here replays on another install), else its TOML's ``map`` (beside it), or
+    the bare map it was loaded from."""
     import tomllib
     from pathlib import Path
 
+    from mbotd.graph import world_ref
+    from mbotd.tasks.slam import WORLD_MAP
+
     if w.path is None:
         raise UserError(f"world {w.name!r} has no map file to localize in (slam.map)")
+    if world_ref(w) == w.name:
+        return WORLD_MAP + w.name
     p = Path(w.path)
     if p.suffix.lower() != ".toml":
         return str(p.resolve())

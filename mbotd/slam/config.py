@@ -30,8 +30,9 @@ class SlamConfig:
         "help": "in mode = mapping, the poses scans are mapped at: odom, or truth (the "
         "simulator's sim/true_pose, map frame = world frame; simulator or simulated recording "
         "only, for testing the mapper)", "choices": ("odom", "truth")})
-    map: str = field(default="", metadata={"help": "map to localize in (.map or .yaml), for "
-                                           "mode = localization"})
+    map: str = field(default="", metadata={"help": "map to localize in, for mode = "
+                                           "localization: a .map or .yaml file, or world:NAME "
+                                           "for the map of a world shipped with mbotd"})
     initial_pose: tuple[float, float, float] = field(
         default=(0.0, 0.0, 0.0), metadata={"help": "the robot's map pose at start [x, y, theta]"})
     global_localization: bool = field(default=False, metadata={"help": "in localization mode, "

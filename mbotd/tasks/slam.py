@@ -96,6 +96,28 @@ def _mode(name: str) -> SlamMode:
             "mapping": SlamMode.MAPPING}[name]
 
 
+WORLD_MAP = "world:"
+"""``slam.map`` prefix naming a shipped world's map (portable: recordings carry the config)."""
+
+
+def map_path(ref: str) -> str:
+    """The file ``slam.map`` names: ``world:NAME`` is the map of the shipped world NAME (its
+    TOML's ``map``, beside it); anything else is a path."""
+    if not ref.startswith(WORLD_MAP):
+        return ref
+    import tomllib
+
+    from mbotd.errors import UserError
+    from mbotd.sim.world import WORLDS_DIR
+
+    name = ref[len(WORLD_MAP):]
+    toml = WORLDS_DIR / f"{name}.toml"
+    if not name or not toml.is_file():
+        known = ", ".join(sorted(p.stem for p in WORLDS_DIR.glob("*.toml")))
+        raise UserError(f"slam.map = {ref!r}: no shipped world {name!r} (shipped: {known})")
+    return str(WORLDS_DIR / str(tomllib.loads(toml.read_text())["map"]))
+
+
 def build_slam(cfg: SlamConfig, rng: np.random.Generator) -> Slam:
     """The functional SLAM object for this config (loads the map in localization mode)."""
     from mbotd.errors import UserError
@@ -108,7 +130,7 @@ def build_slam(cfg: SlamConfig, rng: np.random.Generator) -> Slam:
     if cfg.mode == "localization":
         if not cfg.map:
             raise UserError("slam.mode = 'localization' needs slam.map (a .map or .yaml file)")
-        grid = load_map(cfg.map)
+        grid = load_map(map_path(cfg.map))
     # Ground truth is already in the world frame; odometry is placed at the initial pose.
     initial = None if ((cfg.mode == "localization" and cfg.global_localization)
                        or (cfg.mode == "mapping" and cfg.mapping_poses == "truth")) else \

@@ -136,7 +136,11 @@ def test_config_localizes_globally_and_never_holds_the_start(tmp_path: Path) -> 
     w0 = load_world("event4")
     cfg, w = event_config(config(tmp_path), 4, None)
     assert cfg.slam.mode == "localization" and cfg.slam.global_localization
-    assert Path(cfg.slam.map).name == "event4.yaml" and Path(cfg.slam.map).exists()
+    assert cfg.slam.map == "world:event4"  # portable: the recording replays on any install
+    from mbotd.tasks.slam import map_path
+
+    assert Path(map_path(cfg.slam.map)).name == "event4.yaml"
+    assert Path(map_path(cfg.slam.map)).exists()
     assert tuple(cfg.slam.initial_pose) != tuple(w0.start)
     assert w.start == w0.start  # kidnap_seed -1: the simulator starts at the world's start
     assert cfg.planning.robot_radius == cfg.event.event4_robot_radius
