@@ -504,8 +504,8 @@ def event3_task(score: Score, params: EventParams, home: Pose2, planning: Any,
                 excluded += 1
                 await ctx.clock.sleep(0.5)
             elif outcome == "arrived":
-                # Arriving must reveal the frontier; if it is still there, it cannot be seen
-                # from where the robot can go: give it up.
+                # Arriving must reveal the frontier; if it is still there, look from elsewhere
+                # next time, and give it up if a second arrival does not reveal it either.
                 await ctx.clock.sleep(0.5)
                 _, _, view = await look()
                 core.arrived(view, goal.x, goal.y, target)
