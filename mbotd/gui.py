@@ -176,6 +176,9 @@ async def serve(ctx: TaskContext, params: GuiParams,
             if method == "GET" and path == "/":
                 await _reply(writer, 200, page, "text/html; charset=utf-8")
             elif method == "GET" and path == "/state":
+                # The frontiers of a new map come from a Numba kernel (compiled or loaded on
+                # first use): off the loop.
+                await ctx.clock.run_blocking(ctx.executor, state.frontiers)
                 await _reply(writer, 200, json.dumps(state.state_json()).encode(),
                              "application/json")
             elif method == "GET" and path == "/map":
