@@ -38,7 +38,6 @@ __all__ = ["Frontier", "ExplorationGoal", "find_frontiers", "frontier_reach",
 
 I8 = npt.NDArray[np.int8]
 I32 = npt.NDArray[np.int32]
-B = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,9 +106,9 @@ def _frontier_labels(log_odds: I8, free_threshold: int) -> tuple[I32, int]:
 
 
 @njit(cache=True, nogil=True)
-def _reach(log_odds: I8, free_threshold: int, labels: I32, keep: B, steps: int) -> I32:
-    """For every free cell within ``steps`` 4-connected moves through free cells of a kept
-    frontier's cells: the label of the nearest such frontier (-1 elsewhere)."""
+def _reach(log_odds: I8, free_threshold: int, labels: I32, steps: int) -> I32:
+    """For every free cell within ``steps`` 4-connected moves through free cells of a labelled
+    frontier cell: the label of the nearest such frontier (-1 elsewhere)."""
     h, w = log_odds.shape
     owner = np.full((h, w), -1, dtype=np.int32)
     queue = np.empty(h * w, dtype=np.int64)
@@ -118,9 +117,8 @@ def _reach(log_odds: I8, free_threshold: int, labels: I32, keep: B, steps: int) 
     tail = 0
     for y in range(h):
         for x in range(w):
-            lab = labels[y, x]
-            if lab >= 0 and keep[lab]:
-                owner[y, x] = lab
+            if labels[y, x] >= 0:
+                owner[y, x] = labels[y, x]
                 queue[tail] = y * w + x
                 tail += 1
     while head < tail:
@@ -183,9 +181,8 @@ def frontier_reach(log_odds: I8, frontiers: list[Frontier], reach_m: float, reso
     labels = np.full(lo.shape, -1, dtype=np.int32)
     for k, f in enumerate(frontiers):
         labels[f.ys, f.xs] = k
-    keep = np.ones(max(1, len(frontiers)), dtype=np.bool_)
     steps = max(1, int(math.ceil(reach_m / resolution)))
-    return _reach(lo, int(free_threshold), labels, keep, steps)
+    return _reach(lo, int(free_threshold), labels, steps)
 
 
 def _robot_cell(cmap: CostMap, x: float, y: float) -> tuple[int, int] | None:
