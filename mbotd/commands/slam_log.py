@@ -298,6 +298,18 @@ def _print(r: dict[str, Any]) -> None:
                 print(f"  {name:<10} {s['ate_translation_rms_m'] * 100:7.2f} cm  "
                       f"{s['ate_heading_rms_deg']:6.2f} deg  {s['final_error_m'] * 100:7.2f} cm"
                       f"  ({s['scored']} poses)")
+        arm = tr.get("lever_arm") or {}
+        if arm.get("slam"):
+            print("  with the lever arm to TRUE_POSE's origin fitted (per estimate, body frame):")
+            for name, key in (("slam", "slam"), ("odometry", "odometry"),
+                              ("SLAM_POSE", "slam_pose")):
+                s = arm.get(key)
+                if s:
+                    cx, cy = s["lever_arm_m"]
+                    print(f"  {name:<10} {s['ate_translation_rms_m'] * 100:7.2f} cm  "
+                          f"{s['ate_heading_rms_deg']:6.2f} deg  "
+                          f"{s['final_error_m'] * 100:7.2f} cm  (arm {cx * 100:+.1f}, "
+                          f"{cy * 100:+.1f} cm)")
     for k in ("saved_map", "tum"):
         if r.get(k):
             val = r[k] if isinstance(r[k], str) else ", ".join(r[k])

@@ -268,6 +268,69 @@ def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
                     math.sqrt(float(d2[-1])), int(ok.sum()))
 
 
+LEVER_ARM_MIN_TURN_RAD = 0.5
+"""Below this much heading change (from the first scored pose, at the widest) a lever arm
+moves no pose and cannot be fitted: none is (:func:`lever_arm_ate`)."""
+
+
+def lever_arm_ate(est_t: I64, est: F64, truth: PoseSeries) -> tuple[AteScore, F64] | None:
+    """:func:`aligned_ate` after moving every estimated pose by the lever arm ``c`` (m, in
+    the estimate's body frame) that fits the truth best, and that ``c``; None when no
+    estimate lies within the truth's time span or the estimate turns less than
+    :data:`LEVER_ARM_MIN_TURN_RAD` (``c`` then moves nothing).
+
+    Why: a motion-capture body's origin is wherever its markers' frame was defined, not
+    necessarily the robot's centre of rotation, which the odometry and SLAM estimate. In the
+    turning botlab log TRUE_POSE's origin circles 4-5 cm around the point the robot turns
+    in place about (wheel ticks equal and opposite), and the still scans before and after
+    the drive line up 10 cm off TRUE_POSE's relative pose: that is the frame, not the
+    estimate. With the heading aligned at the first pose, the aligned point
+    ``est_i + R(theta_i) c`` is linear in ``c``, so the fit is one linear least-squares
+    solve (two unknowns), the same for every estimate scored.
+    """
+    from mbotd.slam.evaluation import interpolate_trajectory
+
+    t = np.asarray(est_t, dtype=np.int64)
+    e = np.asarray(est, dtype=np.float64).reshape(-1, 3)
+    order = np.argsort(truth.t_ns, kind="stable")
+    g, ok = interpolate_trajectory(truth.t_ns[order], truth.xyt[order], t)
+    if not ok.any():
+        return None
+    e, g = e[ok], g[ok]
+    th = e[:, 2]
+    if float(np.abs(wrap_angles(th - th[0])).max()) < LEVER_ARM_MIN_TURN_RAD:
+        return None
+    dth = float(g[0, 2] - e[0, 2])
+    c, s = math.cos(dth), math.sin(dth)
+    x = e[:, 0] - e[0, 0]
+    y = e[:, 1] - e[0, 1]
+    # residual(c) = base + M c, M = R(dth) (R(theta_i) - R(theta_0)), per pose 2 x 2
+    bx = g[0, 0] + c * x - s * y - g[:, 0]
+    by = g[0, 1] + s * x + c * y - g[:, 1]
+    ci, si = np.cos(th) - math.cos(th[0]), np.sin(th) - math.sin(th[0])
+    # R(theta_i) - R(theta_0) = [[ci, -si], [si, ci]]; times R(dth) on the left
+    m11, m12 = c * ci - s * si, -(c * si + s * ci)
+    m21, m22 = s * ci + c * si, -s * si + c * ci
+    a = np.concatenate([np.c_[m11, m12], np.c_[m21, m22]])
+    b = -np.concatenate([bx, by])
+    arm, *_ = np.linalg.lstsq(a, b, rcond=None)
+    moved = e.copy()
+    moved[:, 0] += np.cos(th) * arm[0] - np.sin(th) * arm[1]
+    moved[:, 1] += np.sin(th) * arm[0] + np.cos(th) * arm[1]
+    score = aligned_ate(t[ok], moved, PoseSeries(truth.t_ns[order], truth.xyt[order]))
+    assert score is not None
+    return score, np.asarray(arm, dtype=np.float64)
+
+
+def _lever_arm_summary(est_t: I64, est: F64, truth: PoseSeries) -> dict[str, object] | None:
+    r = lever_arm_ate(est_t, est, truth)
+    if r is None:
+        return None
+    score, arm = r
+    return {**score.summary(), "lever_arm_m": [round(float(arm[0]), 4),
+                                               round(float(arm[1]), 4)]}
+
+
 def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
                  odom_t: I64 | None = None) -> dict[str, object] | None:
     """The ``truth`` block of ``slam-log`` for an LCM log with TRUE_POSE: SLAM's figures, and
@@ -285,6 +348,12 @@ def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
     sp = log.poses.get(SLAM_POSE)
     s = None if sp is None else aligned_ate(sp.t_ns, sp.xyt, truth)
     out["slam_pose"] = None if s is None else s.summary()
+    # the same, each estimate with the lever arm to TRUE_POSE's origin fitted (lever_arm_ate)
+    ot = slam_t if odom_t is None else odom_t
+    out["lever_arm"] = {"slam": _lever_arm_summary(slam_t, slam, truth),
+                        "odometry": _lever_arm_summary(ot, odom, truth),
+                        "slam_pose": None if sp is None else
+                        _lever_arm_summary(sp.t_ns, sp.xyt, truth)}
     return out
 
 

@@ -21,6 +21,7 @@ from mbotd.datasets.botlab import (
     beam_times,
     compensated_beams,
     laser_log,
+    lever_arm_ate,
     sweep_fraction,
 )
 from mbotd.errors import UserError
@@ -200,6 +201,33 @@ def test_aligned_ate_ignores_a_rigid_offset_and_scores_the_rest() -> None:
     assert s2 is not None
     assert s2.final_error_m == pytest.approx(0.3, abs=1e-6)
     assert s2.ate_translation_rms_m == pytest.approx(0.3 / math.sqrt(10), abs=1e-6)
+
+
+def test_lever_arm_ate_finds_the_truth_bodys_origin_off_the_turning_centre() -> None:
+    """A robot that drives, turns in place and drives again, seen by a motion-capture body
+    whose origin sits 3 cm back and 4 cm left of the wheels' centre: the plain ATE charges
+    the estimate with the frames' difference, the lever-arm ATE finds it and scores ~0."""
+    n = 200
+    t = np.arange(n, dtype=np.int64) * 50_000_000
+    th = np.concatenate([np.zeros(60), np.linspace(0, 2.0, 80), np.full(60, 2.0)])
+    v = np.r_[np.full(60, 0.025), np.zeros(80), np.full(60, 0.025)]
+    x = np.cumsum(v * np.cos(th))
+    y = np.cumsum(v * np.sin(th))
+    arm = np.array([-0.03, 0.04])
+    mx = x + np.cos(th) * arm[0] - np.sin(th) * arm[1]
+    my = y + np.sin(th) * arm[0] + np.cos(th) * arm[1]
+    c, s = math.cos(0.3), math.sin(0.3)  # the motion capture's frame: rotated and moved
+    gt = PoseSeries(t, np.c_[2.0 + c * mx - s * my, -1.0 + s * mx + c * my, th + 0.3])
+    est = np.c_[x, y, th]  # the wheels' centre, in the odometry's frame
+    plain = aligned_ate(t, est, gt)
+    assert plain is not None and plain.ate_translation_rms_m > 0.03
+    r = lever_arm_ate(t, est, gt)
+    assert r is not None
+    score, fitted = r
+    np.testing.assert_allclose(fitted, arm, atol=1e-9)
+    assert score.ate_translation_rms_m < 1e-9
+    # without turning a lever arm moves nothing and is not fitted
+    assert lever_arm_ate(t[:60], est[:60], gt) is None
 
 
 # ----------------------------------------------------------------------------- real logs
