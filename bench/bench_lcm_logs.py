@@ -5,11 +5,13 @@
 Default logs: the botlab lidar logs with ``TRUE_POSE`` in ``../shared/botlab/lidar-logs/``
 relative to the repository root. Each log runs through ``slam-log``'s path (the reader of
 :mod:`mbotd.io.lcm`, the scans motion-compensated, the present SLAM with its defaults) once per
-seed and per odometry source (the log's ODOMETRY, and mbotd's gyrodometry over its ticks and
-gyro). Printed: for each, the ATE (first poses aligned, RMS translation and heading, final
-error) of SLAM, with the log's odometry and its ``SLAM_POSE`` as the baselines of the same
-run, the odometry's time shift (estimated as ``slam-log`` does, unless ``--no-lag``) and the
-wall time; then one JSON line with every figure. Nothing is tuned to a log: the
+seed and per odometry source (``auto``, the default: gyrodometry when the log has ticks and
+gyro; the log's ODOMETRY; mbotd's gyrodometry over its ticks and gyro). Printed: for each,
+the ATE (first poses aligned, RMS translation and heading, final error) of SLAM, with the
+log's ODOMETRY and its ``SLAM_POSE`` as the baselines of the same run, the odometry's time
+shift (estimated as ``slam-log`` does, unless ``--no-lag``), the wall time, and the ATE of
+SLAM, ODOMETRY and SLAM_POSE with the lever arm to TRUE_POSE's origin fitted to each
+(``truth.lever_arm``); then one JSON line with every figure. Nothing is tuned to a log: the
 SLAM parameters are the defaults with the settings derived from the log.
 """
 
@@ -37,7 +39,7 @@ LOGS = ROOT.parent / "shared" / "botlab" / "lidar-logs"
 
 def run_one(path: Path, seed: int, odometry: str, particles: int | None,
             auto_lag: bool = True) -> dict[str, Any]:
-    from mbotd.datasets.botlab import lag_corrected_log, truth_report
+    from mbotd.datasets.botlab import lag_corrected_log, log_odometry_at, truth_report
     from mbotd.datasets.formats import ReadOptions, read_slam_log
     from mbotd.datasets.slam_log import log_slam_params, run_slam_log
 
@@ -53,10 +55,20 @@ def run_one(path: Path, seed: int, odometry: str, particles: int | None,
     if shifted is not None:
         r = run_slam_log(shifted, log_slam_params(shifted, (), particles),
                          np.random.default_rng(seed))
-    tr = truth_report(src.lcm, r.stamps, r.poses, raw.odometry, raw.stamps)
-    return {"log": path.name, "seed": seed, "odometry": odometry, "scans": r.scans,
+    base = log_odometry_at(src.lcm, raw.stamps)
+    tr = truth_report(src.lcm, r.stamps, r.poses, raw.odometry if base is None else base,
+                      raw.stamps, raw.odometry if src.odometry_source == "gyro" else None)
+    return {"log": path.name, "seed": seed, "odometry": odometry,
+            "odometry_used": src.odometry_source, "gyro_unit": src.gyro_unit,
+            "scans": r.scans,
             "odometry_lag_s": lag / 1e9, "wall_s": round(time.perf_counter() - t0, 3),
             "truth": tr}
+
+
+def _arm(t: dict[str, Any], key: str) -> str:
+    """The ATE (cm) with the lever arm to TRUE_POSE's origin fitted, or '-'."""
+    s = (t.get("lever_arm") or {}).get(key)
+    return "-" if not s else f"{s['ate_translation_rms_m'] * 100:.2f}"
 
 
 def main() -> int:
@@ -74,18 +86,18 @@ def main() -> int:
     seeds = [int(s) for s in a.seeds.split(",")]
     rows: list[dict[str, Any]] = []
     for path in logs:
-        first = run_one(path, seeds[0], "log", a.particles, not a.no_lag)
+        first = run_one(path, seeds[0], "auto", a.particles, not a.no_lag)
         if first["truth"] is None:
             print(f"{path.name}: no TRUE_POSE, skipped")
             continue
         rows.append(first)
-        for odo in ("log", "gyro"):
+        for odo in ("auto", "log", "gyro"):
             for seed in seeds:
-                if (odo, seed) != ("log", seeds[0]):
+                if (odo, seed) != ("auto", seeds[0]):
                     rows.append(run_one(path, seed, odo, a.particles, not a.no_lag))
     print(f"{'log':<34} {'odometry':<8} {'seed':>4}  {'SLAM ATE':>9} {'head':>6} {'final':>7}"
           f"  {'odo ATE':>8} {'head':>6}  {'SLAM_POSE':>9} {'head':>6}  {'wall s':>6}"
-          f"  {'lag s':>5}")
+          f"  {'lag s':>5}  {'arm: SLAM':>9} {'odo':>6} {'S_POSE':>6}")
     for r in rows:
         t = r["truth"]
         o, s = t["odometry"], t["slam_pose"] or {}
@@ -95,7 +107,8 @@ def main() -> int:
               f"{o['ate_heading_rms_deg']:6.2f}  "
               f"{s.get('ate_translation_rms_m', float('nan')) * 100:7.2f}cm "
               f"{s.get('ate_heading_rms_deg', float('nan')):6.2f}  {r['wall_s']:6.1f}  "
-              f"{r['odometry_lag_s']:5.2f}")
+              f"{r['odometry_lag_s']:5.2f}  {_arm(t, 'slam'):>9} {_arm(t, 'odometry'):>6} "
+              f"{_arm(t, 'slam_pose'):>6}")
     summary: dict[str, Any] = {}
     for key in sorted({(r["log"], r["odometry"]) for r in rows}):
         sel = [r["truth"]["ate_translation_rms_m"] for r in rows

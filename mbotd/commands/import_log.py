@@ -22,9 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=CLOCKS, default="aligned",
                    help="how message times are put on one clock (default aligned: each "
                    "channel moved onto the logger's clock; see docs/lcm.md)")
-    p.add_argument("--gyro-unit", choices=("deg", "rad"), default="deg",
-                   help="unit of the log's MBOT_IMU gyro rates per second (default deg, as "
-                   "the 2017-2022 botlab MBots logged them)")
+    p.add_argument("--gyro-unit", choices=("auto", "deg", "rad"), default="auto",
+                   help="unit of the log's MBOT_IMU gyro rates per second; auto (default): "
+                   "the one that matches the log's ODOMETRY turning, deg (as the 2017-2022 "
+                   "botlab MBots logged them) when the log turns too little to tell")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 

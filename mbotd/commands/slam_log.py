@@ -50,13 +50,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="LCM logs: put each channel's message times on the logger's clock "
                    "(aligned, the default), or use the message times (message) or the "
                    "logger's receive times (event) as they are")
-    p.add_argument("--odometry", choices=("log", "gyro"), default="log",
-                   help="LCM logs: the odometry SLAM uses: the log's ODOMETRY channel (log, the "
-                   "default) or mbotd's gyrodometry over MBOT_ENCODERS and MBOT_IMU, its "
-                   "wheel geometry fitted to ODOMETRY (gyro)")
-    p.add_argument("--gyro-unit", choices=("deg", "rad"), default="deg",
-                   help="LCM logs, --odometry gyro: the MBOT_IMU gyro's unit per second "
-                   "(default deg, as the 2017-2022 botlab MBots logged it)")
+    p.add_argument("--odometry", choices=("auto", "log", "gyro"), default="auto",
+                   help="LCM logs: the odometry SLAM uses: the log's ODOMETRY channel (log) or "
+                   "mbotd's gyrodometry over MBOT_ENCODERS and MBOT_IMU, its wheel geometry "
+                   "fitted to ODOMETRY (gyro); auto (default): gyro when the log has those "
+                   "channels, else log. The truth block's odometry baseline is always the "
+                   "log's ODOMETRY")
+    p.add_argument("--gyro-unit", choices=("auto", "deg", "rad"), default="auto",
+                   help="LCM logs with gyrodometry: the MBOT_IMU gyro's unit per second; "
+                   "auto (default): the one that matches the log's ODOMETRY turning, deg "
+                   "(the 2017-2022 botlab MBots') when the log turns too little to tell")
     p.add_argument("--odometry-lag", default="auto", metavar="auto|none|S",
                    help="LCM logs: move the odometry's stamps by S seconds (later; negative: "
                    "earlier) against the scans; auto (default): estimate it from a first "
@@ -119,15 +122,18 @@ def run(args: argparse.Namespace) -> int:
             progress.close()
     report = _report(args, log, run_)
     if source.lcm is not None:
-        from mbotd.datasets.botlab import truth_report
+        from mbotd.datasets.botlab import log_odometry_at, truth_report
 
-        report["lcm"] = {"clock": source.lcm.clock, "odometry": args.odometry,
+        report["lcm"] = {"clock": source.lcm.clock, "odometry": source.odometry_source,
+                         "gyro_unit": source.gyro_unit,
                          "odometry_lag_s": lag_ns / 1e9,
                          "offsets_us": source.lcm.offsets_us,
                          "duplicates": source.lcm.duplicates, "skipped": log.skipped}
-        # the odometry baseline is the log's, as the clock put it (the first pass's)
-        report["truth"] = truth_report(source.lcm, run_.stamps, run_.poses, raw.odometry,
-                                       raw.stamps)
+        # the odometry baseline is the log's ODOMETRY as the clock put it, at the scans
+        base = log_odometry_at(source.lcm, raw.stamps)
+        report["truth"] = truth_report(source.lcm, run_.stamps, run_.poses,
+                                       raw.odometry if base is None else base, raw.stamps,
+                                       raw.odometry if source.odometry_source == "gyro" else None)
     if relations is not None:
         tol = int(round(args.tolerance_ms * 1e6))
         report["relations"] = {
@@ -293,6 +299,7 @@ def _print(r: dict[str, Any]) -> None:
         print(f"truth      {tr['source']} (first poses aligned): ATE translation RMS, heading "
               f"RMS, final error")
         for name, s in (("slam", tr), ("odometry", tr.get("odometry")),
+                        ("gyro odo", tr.get("odometry_used")),
                         ("SLAM_POSE", tr.get("slam_pose"))):
             if s:
                 print(f"  {name:<10} {s['ate_translation_rms_m'] * 100:7.2f} cm  "

@@ -331,11 +331,23 @@ def _lever_arm_summary(est_t: I64, est: F64, truth: PoseSeries) -> dict[str, obj
                                                round(float(arm[1]), 4)]}
 
 
+def log_odometry_at(log: LcmLog, t: I64) -> F64 | None:
+    """The log's own ODOMETRY at times ``t`` (float[N, 3]; None without two samples): the
+    truth block's odometry baseline, whichever odometry the SLAM run used."""
+    odo = log.poses.get(ODOMETRY)
+    if odo is None or len(odo) < 2:
+        return None
+    x, y, th = odometry_track(odo).at(np.asarray(t, dtype=np.int64))
+    return np.asarray(np.c_[x, y, th], dtype=np.float64)
+
+
 def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
-                 odom_t: I64 | None = None) -> dict[str, object] | None:
+                 odom_t: I64 | None = None, used: F64 | None = None
+                 ) -> dict[str, object] | None:
     """The ``truth`` block of ``slam-log`` for an LCM log with TRUE_POSE: SLAM's figures, and
     beside them the same for the log's ODOMETRY (at the scan times ``odom_t``, default
-    ``slam_t``) and its SLAM_POSE (at its own times); None without TRUE_POSE."""
+    ``slam_t``), its SLAM_POSE (at its own times) and, when SLAM used another odometry
+    (``used``, at ``odom_t``), that one (``odometry_used``); None without TRUE_POSE."""
     truth = log.poses.get(TRUE_POSE)
     if truth is None or len(truth) < 2:
         return None
@@ -345,6 +357,9 @@ def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
     out: dict[str, object] = {"source": TRUE_POSE, **mine.summary()}
     o = aligned_ate(slam_t if odom_t is None else odom_t, odom, truth)
     out["odometry"] = None if o is None else o.summary()
+    if used is not None:
+        u = aligned_ate(slam_t if odom_t is None else odom_t, used, truth)
+        out["odometry_used"] = None if u is None else u.summary()
     sp = log.poses.get(SLAM_POSE)
     s = None if sp is None else aligned_ate(sp.t_ns, sp.xyt, truth)
     out["slam_pose"] = None if s is None else s.summary()

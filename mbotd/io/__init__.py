@@ -145,10 +145,11 @@ class ReadOptions:
     """CARMEN FLASER logs: the laser's maximum range (m)."""
     clock: str = "aligned"
     """LCM logs: how message times are put on one clock (:data:`mbotd.io.lcm.CLOCKS`)."""
-    odometry: str = "log"
+    odometry: str = "auto"
     """LCM logs: the odometry SLAM uses (:data:`mbotd.io.lcm_import.ODOMETRY_SOURCES`)."""
-    gyro_unit: str = "deg"
-    """LCM logs with ``odometry = "gyro"``: the MBOT_IMU gyro's unit per second."""
+    gyro_unit: str = "auto"
+    """LCM logs with gyrodometry: the MBOT_IMU gyro's unit per second (``auto``: estimated,
+    :func:`mbotd.io.lcm_import.gyro_unit_of`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +161,10 @@ class SlamInput:
     lcm: LcmLog | None = None
     odometry: PoseSeries | None = None
     """LCM logs: the odometry series the scans were placed with (the log's or gyrodometry)."""
+    odometry_source: str | None = None
+    """LCM logs: which that is (``log`` or ``gyro``, ``auto`` resolved)."""
+    gyro_unit: str | None = None
+    """LCM logs with gyrodometry: the gyro unit used (``auto`` resolved)."""
 
 
 def read_laser_log(path: str | os.PathLike[str], opts: ReadOptions | None = None) -> SlamInput:

@@ -63,6 +63,51 @@ if TYPE_CHECKING:
 
 GYRO_UNITS = {"deg": math.pi / 180.0, "rad": 1.0}
 """``--gyro-unit``: the factor to rad/s. The 2017-2022 botlab MBots logged deg/s."""
+GYRO_UNIT_CHOICES = ("auto", *GYRO_UNITS)
+"""``--gyro-unit`` values: ``auto`` (:func:`gyro_unit_of`) or a unit of :data:`GYRO_UNITS`."""
+DEFAULT_GYRO_UNIT = "deg"
+"""The unit ``auto`` falls back on when the log cannot tell (the 2017-2022 MBots')."""
+GYRO_UNIT_MIN_TURN_RAD = 1.0
+"""Below this much turning in the log's ODOMETRY (summed) the gyro's unit is not estimated."""
+
+
+def gyro_unit_of(log: LcmLog) -> tuple[str, bool]:
+    """The MBOT_IMU gyro's unit (a key of :data:`GYRO_UNITS`) and whether it was estimated:
+    the unit whose factor is nearest (in ratio) to the least-squares factor taking the
+    gyro's z rate, integrated between ODOMETRY samples, onto ODOMETRY's heading changes.
+    The two candidates are 57x apart, so a wheel odometry off by tens of percent in its
+    heading still names the right one. :data:`DEFAULT_GYRO_UNIT` (not estimated) without
+    MBOT_IMU and ODOMETRY or with less than :data:`GYRO_UNIT_MIN_TURN_RAD` of turning."""
+    imu, odo = log.imu, log.poses.get(ODOMETRY)
+    if imu is None or odo is None or len(imu) < 3 or len(odo) < 3:
+        return DEFAULT_GYRO_UNIT, False
+    track = odometry_track(odo)
+    t = imu.t_ns
+    inside = (t >= track.t[0]) & (t <= track.t[-1])
+    if inside.sum() < 3:
+        return DEFAULT_GYRO_UNIT, False
+    t = t[inside]
+    z = imu.gyro[inside, 2].astype(np.float64)
+    dt = np.diff(t).astype(np.float64) / 1e9
+    g = 0.5 * (z[1:] + z[:-1]) * dt  # raw units x s per sample interval
+    _, _, th = track.at(t)
+    o = np.diff(th)
+    if float(np.abs(o).sum()) < GYRO_UNIT_MIN_TURN_RAD or float(np.dot(g, g)) <= 0.0:
+        return DEFAULT_GYRO_UNIT, False
+    k = float(np.dot(g, o) / np.dot(g, g))
+    if k <= 0.0:
+        return DEFAULT_GYRO_UNIT, False
+    unit = min(GYRO_UNITS, key=lambda u: abs(math.log(k / GYRO_UNITS[u])))
+    return unit, True
+
+
+def resolve_gyro_unit(log: LcmLog, unit: str) -> str:
+    """``unit``, or for ``auto`` the one :func:`gyro_unit_of` finds in ``log``."""
+    if unit == "auto":
+        return gyro_unit_of(log)[0]
+    if unit not in GYRO_UNITS:
+        raise UserError(f"--gyro-unit {unit}: expected one of {', '.join(GYRO_UNIT_CHOICES)}")
+    return unit
 
 TOPIC_MAP: dict[str, str] = {
     ENCODERS: "pico/telemetry",
@@ -177,9 +222,21 @@ def odometry_params(fit: Fit | None) -> OdometryParams:
     return OdometryParams.from_robot(_robot(fit))
 
 
-ODOMETRY_SOURCES = ("log", "gyro")
-"""``slam-log --odometry``: the log's ODOMETRY channel, or mbotd's gyrodometry over its
-MBOT_ENCODERS and MBOT_IMU (geometry fitted to the log's ODOMETRY)."""
+ODOMETRY_SOURCES = ("auto", "log", "gyro")
+"""``slam-log --odometry``: the log's ODOMETRY channel, mbotd's gyrodometry over its
+MBOT_ENCODERS and MBOT_IMU (geometry fitted to the log's ODOMETRY), or ``auto``
+(:func:`odometry_source_of`)."""
+
+
+def odometry_source_of(log: LcmLog) -> str:
+    """``gyro`` when ``log`` has MBOT_ENCODERS, MBOT_IMU and an ODOMETRY the wheel geometry
+    can be fitted to, else ``log``. Why: a skid-steered MBot's wheels lose heading in every
+    turn in place and when they slip (on the turning botlab log the log's ODOMETRY is 14.6
+    degrees RMS off the motion capture, the gyrodometry 2.2), and the scan matcher is seeded
+    and de-skewed by the odometry; the gyro's bias is learnt while the wheels stand still."""
+    if log.encoders is None or log.imu is None or len(log.imu) < 3:
+        return "log"
+    return "gyro" if fit_geometry(log) is not None else "log"
 
 
 def gyro_odometry(log: LcmLog, gyro_unit: str = "deg") -> PoseSeries:
@@ -188,7 +245,7 @@ def gyro_odometry(log: LcmLog, gyro_unit: str = "deg") -> PoseSeries:
     (:func:`fit_geometry`), started at ODOMETRY's first pose."""
     from mbotd.odometry import TelemetryOdometry
 
-    tel = telemetry_frames(log, gyro_unit)
+    tel = telemetry_frames(log, resolve_gyro_unit(log, gyro_unit))
     if not tel or log.imu is None:
         have = ", ".join(sorted(log.channels)) or "none"
         raise UserError(f"{log.source}: --odometry gyro needs MBOT_ENCODERS and MBOT_IMU "
@@ -279,6 +336,7 @@ def import_log(log: LcmLog, path: str | os.PathLike[str], gyro_unit: str = "deg"
         raise UserError(f"{out}: file exists (recordings are never overwritten)")
     if not out.parent.is_dir():
         raise UserError(f"{out}: no directory {out.parent}")
+    gyro_unit = resolve_gyro_unit(log, gyro_unit)
     raw_frames = recording_frames(log, gyro_unit)
     origin = time_origin_ns(raw_frames)
     frames = [(topic, rebased(f, origin)) for topic, f in raw_frames]
@@ -313,7 +371,7 @@ def import_log(log: LcmLog, path: str | os.PathLike[str], gyro_unit: str = "deg"
         tmp.unlink(missing_ok=True)
         raise
     return {"output": str(out), "frames": sum(counts.values()), "topics": counts,
-            "clock": log.clock, "geometry_fit": header["geometry_fit"],
+            "clock": log.clock, "gyro_unit": gyro_unit, "geometry_fit": header["geometry_fit"],
             "robot": {"wheel_radius": robot.wheel_radius, "wheel_base": robot.wheel_base}}
 
 
@@ -325,6 +383,9 @@ def read_laser_log(path: Path, opts: ReadOptions) -> SlamInput:
     from mbotd.io.lcm import read_lcm_log
 
     lcm_log = read_lcm_log(path, opts.clock)
-    odo = gyro_odometry(lcm_log, opts.gyro_unit) if opts.odometry == "gyro" else None
+    source = odometry_source_of(lcm_log) if opts.odometry == "auto" else opts.odometry
+    unit = resolve_gyro_unit(lcm_log, opts.gyro_unit)
+    odo = gyro_odometry(lcm_log, unit) if source == "gyro" else None
     return SlamInput(laser_log(lcm_log, odo), lcm_log,
-                     odo if odo is not None else lcm_log.poses.get(ODOMETRY))
+                     odo if odo is not None else lcm_log.poses.get(ODOMETRY), source,
+                     unit if source == "gyro" else None)

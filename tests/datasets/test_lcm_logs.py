@@ -338,18 +338,33 @@ def test_slam_log_on_a_still_log_without_truth() -> None:
 def test_slam_log_on_the_moving_log_beats_odometry_and_slam_pose() -> None:
     rc, out, _ = run_cli(["slam-log", str(shared(SQUARE)), "--json"])
     assert rc == 0
-    tr = json.loads(out)["truth"]
+    r0 = json.loads(out)
+    tr = r0["truth"]
     assert tr["scored"] >= 90 and tr["slam_pose"]["scored"] >= 80
     mine = tr["ate_translation_rms_m"]
     assert mine < tr["odometry"]["ate_translation_rms_m"]
     assert mine < 0.75 * tr["slam_pose"]["ate_translation_rms_m"]
     assert tr["ate_heading_rms_deg"] < tr["odometry"]["ate_heading_rms_deg"]
-    # mbotd's gyrodometry over the log's ticks and gyro: the heading the wheels lose, kept.
-    rc, out, _ = run_cli(["slam-log", str(SQUARE), "--json", "--odometry", "gyro"])
+    # By default (--odometry auto) SLAM runs on mbotd's gyrodometry over the log's ticks and
+    # gyro (deg/s, found from the data): the heading the wheels lose, kept.
+    assert r0["lcm"]["odometry"] == "gyro" and r0["lcm"]["gyro_unit"] == "deg"
+    tg = tr["odometry_used"]
+    assert tg["ate_heading_rms_deg"] < 0.5 * tr["odometry"]["ate_heading_rms_deg"]
+    assert mine < tg["ate_translation_rms_m"]
+    # ... and that is better than SLAM on the log's own ODOMETRY, which the wheels turn
+    rc, out, _ = run_cli(["slam-log", str(SQUARE), "--json", "--odometry", "log"])
     assert rc == 0
-    tg = json.loads(out)["truth"]
-    assert tg["odometry"]["ate_heading_rms_deg"] < 0.5 * tr["odometry"]["ate_heading_rms_deg"]
-    assert tg["ate_translation_rms_m"] < tg["odometry"]["ate_translation_rms_m"]
+    rl = json.loads(out)
+    assert rl["lcm"]["odometry"] == "log" and "odometry_used" not in rl["truth"]
+    assert rl["truth"]["odometry"] == tr["odometry"]
+    assert mine < rl["truth"]["ate_translation_rms_m"]
+    assert tr["ate_heading_rms_deg"] < rl["truth"]["ate_heading_rms_deg"]
+    # The lever arm to TRUE_POSE's origin (lever_arm_ate), fitted for each estimate alike:
+    # SLAM within 3 cm, far better than the log's odometry and its SLAM_POSE.
+    arm = tr["lever_arm"]
+    assert arm["slam"]["ate_translation_rms_m"] < 0.03
+    assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["odometry"]["ate_translation_rms_m"]
+    assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["slam_pose"]["ate_translation_rms_m"]
 
 
 def _turning(t_ns: np.ndarray) -> np.ndarray:
@@ -402,3 +417,27 @@ def test_slam_log_estimates_the_moving_logs_odometry_lag() -> None:
     assert r["truth"]["odometry"] == r0["truth"]["odometry"]
     rc, _, err = run_cli(["slam-log", str(SQUARE), "--odometry-lag", "soon"])
     assert rc == 2 and "--odometry-lag soon" in err
+
+
+def test_the_gyro_unit_and_the_odometry_source_come_from_the_log() -> None:
+    """The turning 2017 log's gyro is in deg/s; the same rates written in rad/s are found
+    to be rad/s; a log that does not turn falls back on deg, and says it did not estimate;
+    a log with ticks, gyro and ODOMETRY runs SLAM on the gyrodometry."""
+    import dataclasses
+
+    from mbotd.io.lcm import ImuSeries
+    from mbotd.io.lcm_import import gyro_unit_of, odometry_source_of, resolve_gyro_unit
+
+    log = read_lcm_log(shared(SQUARE))
+    assert gyro_unit_of(log) == ("deg", True)
+    imu = log.imu
+    assert imu is not None
+    in_rad = dataclasses.replace(log, imu=ImuSeries(imu.t_ns, imu.gyro * (math.pi / 180.0),
+                                                    imu.accel))
+    assert gyro_unit_of(in_rad) == ("rad", True)
+    assert resolve_gyro_unit(in_rad, "auto") == "rad"
+    assert resolve_gyro_unit(in_rad, "deg") == "deg"
+    assert odometry_source_of(log) == "gyro"
+    assert odometry_source_of(dataclasses.replace(log, imu=None)) == "log"
+    still = read_lcm_log(shared(OFFCENTRE))
+    assert gyro_unit_of(still) == ("deg", False)
