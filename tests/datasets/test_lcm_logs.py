@@ -441,3 +441,34 @@ def test_the_gyro_unit_and_the_odometry_source_come_from_the_log() -> None:
     assert odometry_source_of(dataclasses.replace(log, imu=None)) == "log"
     still = read_lcm_log(shared(OFFCENTRE))
     assert gyro_unit_of(still) == ("deg", False)
+
+
+def test_a_simulated_run_exported_as_an_lcm_log_reads_back_and_scores(tmp_path: Path) -> None:
+    """The shipped simulated event-1 recording written as a botlab LCM log (lcm_export) goes
+    through the real logs' path: the gyro unit (written in deg/s, then in rad/s) is found,
+    SLAM runs on the gyrodometry, scores under a centimetre against the simulator's truth,
+    and the lever-arm fit finds no arm where there is none."""
+    from mbotd.io.lcm_export import export_lcm
+
+    rec = ROOT / "recordings" / "sample-event1.msgpack"
+    out = tmp_path / "sim.log"
+    rep = export_lcm(rec, out)
+    assert rep["scans"] >= 80 and rep["channels"]["TRUE_POSE"] >= 800
+    with pytest.raises(UserError, match="file exists"):
+        export_lcm(rec, out)
+    log = read_lcm_log(out)
+    assert len(log.lidar) == rep["scans"] and log.imu is not None
+    from mbotd.io.lcm_import import gyro_unit_of
+
+    assert gyro_unit_of(log) == ("deg", True)
+    export_lcm(rec, tmp_path / "rad.log", gyro_unit="rad")
+    assert gyro_unit_of(read_lcm_log(tmp_path / "rad.log")) == ("rad", True)
+    rc, text, _ = run_cli(["slam-log", str(out), "--json"])
+    assert rc == 0
+    r = json.loads(text)
+    assert r["lcm"]["odometry"] == "gyro" and r["lcm"]["gyro_unit"] == "deg"
+    tr = r["truth"]
+    assert tr["ate_translation_rms_m"] < 0.01
+    assert tr["ate_translation_rms_m"] < tr["odometry"]["ate_translation_rms_m"]
+    arm = tr["lever_arm"]["slam"]["lever_arm_m"]
+    assert math.hypot(*arm) < 0.005
