@@ -1,6 +1,7 @@
 """SLAM on real MBot LCM logs, scored on motion capture: SLAM against the log's own estimates.
 
     python bench/bench_lcm_logs.py [LOG.log ...] [--seeds 0,1,2] [--particles N] [--no-lag]
+                                   [--simulate 1000,1001]
 
 Default logs: the botlab lidar logs with ``TRUE_POSE`` in ``../shared/botlab/lidar-logs/``
 relative to the repository root. Each log runs through ``slam-log``'s path (the reader of
@@ -13,6 +14,12 @@ shift (estimated as ``slam-log`` does, unless ``--no-lag``), the wall time, and 
 SLAM, ODOMETRY and SLAM_POSE with the lever arm to TRUE_POSE's origin fitted to each
 (``truth.lever_arm``); then one JSON line with every figure. Nothing is tuned to a log: the
 SLAM parameters are the defaults with the settings derived from the log.
+
+``--simulate SEEDS``: the check that cannot overfit. Per seed, event 1 (the 1 m square) runs
+in the simulator with its lidar set to the moving real log's beam count and scan rate (its
+median beams per scan and median scan spacing), the recording is written as an LCM log
+(:mod:`mbotd.io.lcm_export`, gyro in deg/s as the 2017 MBots logged it) and goes through the
+same rows as the real logs, scored on the simulator's truth.
 """
 
 from __future__ import annotations
@@ -65,6 +72,48 @@ def run_one(path: Path, seed: int, odometry: str, particles: int | None,
             "truth": tr}
 
 
+def simulated_logs(real: Path, seeds: list[int], work: Path) -> list[Path]:
+    """Event 1 per seed with the lidar of ``real`` (beams and rate), exported as LCM logs."""
+    import subprocess
+    import tempfile
+
+    from mbotd.datasets.botlab import scan_period_ns
+    from mbotd.io.lcm import read_lcm_log
+    from mbotd.io.lcm_export import export_lcm
+
+    log = read_lcm_log(real)
+    beams = int(np.median([len(s) for s in log.lidar]))
+    rate = 1e9 / scan_period_ns(log)
+    out: list[Path] = []
+    for seed in seeds:
+        dest = work / f"sim_event1_seed{seed}_{beams}beams_{rate:.2f}hz.log"
+        if not dest.exists():
+            with tempfile.TemporaryDirectory(dir=work) as d:
+                subprocess.run([sys.executable, "-m", "mbotd.cli", "event", "--number", "1",
+                                "--seed", str(seed), "--json",
+                                "--set", f"sim_lidar.rotation_hz={rate!r}",
+                                "--set", f"sim_lidar.sample_rate_hz={rate * beams!r}",
+                                "--set", f"recording.directory={d!r}"],
+                               check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+                rec = sorted(Path(d).glob("*.msgpack"))[-1]
+                export_lcm(rec, dest)
+        out.append(dest)
+    return out
+
+
+def _most_moving(logs: list[Path]) -> Path:
+    """The log whose ODOMETRY travels farthest (the moving one, whatever its name)."""
+    from mbotd.io.lcm import ODOMETRY, read_lcm_log
+
+    def travel(p: Path) -> float:
+        odo = read_lcm_log(p).poses.get(ODOMETRY)
+        if odo is None or len(odo) < 2:
+            return 0.0
+        return float(np.hypot(*np.diff(odo.xyt[:, :2], axis=0).T).sum())
+
+    return max(logs, key=travel)
+
+
 def _arm(t: dict[str, Any], key: str) -> str:
     """The ATE (cm) with the lever arm to TRUE_POSE's origin fitted, or '-'."""
     s = (t.get("lever_arm") or {}).get(key)
@@ -78,11 +127,20 @@ def main() -> int:
     ap.add_argument("--particles", type=int, default=None)
     ap.add_argument("--no-lag", action="store_true",
                     help="the odometry as the clock puts it (slam-log --odometry-lag none)")
+    ap.add_argument("--simulate", default="", metavar="SEEDS",
+                    help="also event 1 in the simulator on these seeds with the moving real "
+                    "log's lidar, exported as LCM logs (module docstring)")
+    ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_lcm_logs",
+                    help="where the simulated logs are kept (default out/bench_lcm_logs)")
     a = ap.parse_args()
     logs = a.logs or sorted(LOGS.glob("*.log"))
     if not logs:
         print(f"no logs given and none at {LOGS}", file=sys.stderr)
         return 2
+    if a.simulate:
+        a.work.mkdir(parents=True, exist_ok=True)
+        logs = [*logs, *simulated_logs(_most_moving(logs),
+                                       [int(s) for s in a.simulate.split(",")], a.work)]
     seeds = [int(s) for s in a.seeds.split(",")]
     rows: list[dict[str, Any]] = []
     for path in logs:
