@@ -114,6 +114,14 @@ def _most_moving(logs: list[Path]) -> Path:
     return max(logs, key=travel)
 
 
+def _cm(v: float | None) -> str:
+    return "-" if v is None else f"{v * 100:.2f}cm"
+
+
+def _deg(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def _arm(t: dict[str, Any], key: str) -> str:
     """The ATE (cm) with the lever arm to TRUE_POSE's origin fitted, or '-'."""
     s = (t.get("lever_arm") or {}).get(key)
@@ -153,18 +161,18 @@ def main() -> int:
             for seed in seeds:
                 if (odo, seed) != ("auto", seeds[0]):
                     rows.append(run_one(path, seed, odo, a.particles, not a.no_lag))
-    print(f"{'log':<34} {'odometry':<8} {'seed':>4}  {'SLAM ATE':>9} {'head':>6} {'final':>7}"
+    print(f"{'log':<40} {'odometry':<8} {'seed':>4}  {'SLAM ATE':>9} {'head':>6} {'final':>7}"
           f"  {'odo ATE':>8} {'head':>6}  {'SLAM_POSE':>9} {'head':>6}  {'wall s':>6}"
           f"  {'lag s':>5}  {'arm: SLAM':>9} {'odo':>6} {'S_POSE':>6}")
     for r in rows:
         t = r["truth"]
         o, s = t["odometry"], t["slam_pose"] or {}
-        print(f"{r['log']:<34} {r['odometry']:<8} {r['seed']:>4}  "
+        print(f"{r['log']:<40} {r['odometry']:<8} {r['seed']:>4}  "
               f"{t['ate_translation_rms_m'] * 100:7.2f}cm {t['ate_heading_rms_deg']:6.2f} "
               f"{t['final_error_m'] * 100:5.1f}cm  {o['ate_translation_rms_m'] * 100:6.2f}cm "
               f"{o['ate_heading_rms_deg']:6.2f}  "
-              f"{s.get('ate_translation_rms_m', float('nan')) * 100:7.2f}cm "
-              f"{s.get('ate_heading_rms_deg', float('nan')):6.2f}  {r['wall_s']:6.1f}  "
+              f"{_cm(s.get('ate_translation_rms_m')):>9} "
+              f"{_deg(s.get('ate_heading_rms_deg')):>6}  {r['wall_s']:6.1f}  "
               f"{r['odometry_lag_s']:5.2f}  {_arm(t, 'slam'):>9} {_arm(t, 'odometry'):>6} "
               f"{_arm(t, 'slam_pose'):>6}")
     summary: dict[str, Any] = {}
