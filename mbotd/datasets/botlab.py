@@ -242,18 +242,29 @@ class AteScore:
                 "final_error_m": round(self.final_error_m, 6), "scored": self.scored}
 
 
-def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
-    """:class:`AteScore` of ``est`` (float[N, 3], stamped ``est_t`` ns) against ``truth``;
-    None when no estimate lies within the truth's time span."""
+def _with_truth(est_t: I64, est: F64, truth: PoseSeries
+                ) -> tuple[I64, F64, F64, PoseSeries] | None:
+    """The stamps and poses of ``est`` within the truth's time span, the truth at them, and
+    the truth in time order; None when no estimate lies within it."""
     from mbotd.slam.evaluation import interpolate_trajectory
 
     t = np.asarray(est_t, dtype=np.int64)
     e = np.asarray(est, dtype=np.float64).reshape(-1, 3)
     order = np.argsort(truth.t_ns, kind="stable")
-    g, ok = interpolate_trajectory(truth.t_ns[order], truth.xyt[order], t)
+    sorted_truth = PoseSeries(truth.t_ns[order], truth.xyt[order])
+    g, ok = interpolate_trajectory(sorted_truth.t_ns, sorted_truth.xyt, t)
     if not ok.any():
         return None
-    e, g = e[ok], g[ok]
+    return t[ok], e[ok], g[ok], sorted_truth
+
+
+def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
+    """:class:`AteScore` of ``est`` (float[N, 3], stamped ``est_t`` ns) against ``truth``;
+    None when no estimate lies within the truth's time span."""
+    w = _with_truth(est_t, est, truth)
+    if w is None:
+        return None
+    _, e, g, _ = w
     # The rigid motion taking the first estimate onto the first truth pose.
     dth = float(g[0, 2] - e[0, 2])
     c, s = math.cos(dth), math.sin(dth)
@@ -265,7 +276,7 @@ def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
     d2 = (ax - g[:, 0]) ** 2 + (ay - g[:, 1]) ** 2
     hd = wrap_angles(ath - g[:, 2])
     return AteScore(math.sqrt(float(d2.mean())), math.degrees(math.sqrt(float((hd ** 2).mean()))),
-                    math.sqrt(float(d2[-1])), int(ok.sum()))
+                    math.sqrt(float(d2[-1])), int(e.shape[0]))
 
 
 LEVER_ARM_MIN_TURN_RAD = 0.5
@@ -288,15 +299,10 @@ def lever_arm_ate(est_t: I64, est: F64, truth: PoseSeries) -> tuple[AteScore, F6
     ``est_i + R(theta_i) c`` is linear in ``c``, so the fit is one linear least-squares
     solve (two unknowns), the same for every estimate scored.
     """
-    from mbotd.slam.evaluation import interpolate_trajectory
-
-    t = np.asarray(est_t, dtype=np.int64)
-    e = np.asarray(est, dtype=np.float64).reshape(-1, 3)
-    order = np.argsort(truth.t_ns, kind="stable")
-    g, ok = interpolate_trajectory(truth.t_ns[order], truth.xyt[order], t)
-    if not ok.any():
+    w = _with_truth(est_t, est, truth)
+    if w is None:
         return None
-    e, g = e[ok], g[ok]
+    t, e, g, sorted_truth = w
     th = e[:, 2]
     if float(np.abs(wrap_angles(th - th[0])).max()) < LEVER_ARM_MIN_TURN_RAD:
         return None
@@ -317,7 +323,7 @@ def lever_arm_ate(est_t: I64, est: F64, truth: PoseSeries) -> tuple[AteScore, F6
     moved = e.copy()
     moved[:, 0] += np.cos(th) * arm[0] - np.sin(th) * arm[1]
     moved[:, 1] += np.sin(th) * arm[0] + np.cos(th) * arm[1]
-    score = aligned_ate(t[ok], moved, PoseSeries(truth.t_ns[order], truth.xyt[order]))
+    score = aligned_ate(t, moved, sorted_truth)
     assert score is not None
     return score, np.asarray(arm, dtype=np.float64)
 

@@ -46,7 +46,7 @@ from mbotd.io.lcm import (
     ODOMETRY,
     TRUE_POSE,
 )
-from mbotd.io.lcm_import import GYRO_UNITS
+from mbotd.io.lcm_import import GYRO_UNITS, write_atomically
 
 EPOCH_US = 1_512_700_000_000_000
 """utime of the recording's time 0 (December 2017, the era of the shared 2017 logs)."""
@@ -118,9 +118,8 @@ def export_lcm(recording: str | os.PathLike[str], path: str | os.PathLike[str],
     events = lcm_events(frames, gyro_unit)
     if not any(ch == LIDAR for _, ch, _ in events):
         raise UserError(f"{recording}: no lidar/scan frames: nothing for an LCM laser log")
-    tmp = out.with_name(out.name + ".part")
-    counts: dict[str, int] = {}
-    try:
+    def write(tmp: Path) -> dict[str, int]:
+        counts: dict[str, int] = {}
         log = lcm.EventLog(str(tmp), "w", overwrite=True)
         try:
             for ut, ch, data in events:
@@ -128,13 +127,9 @@ def export_lcm(recording: str | os.PathLike[str], path: str | os.PathLike[str],
                 counts[ch] = counts.get(ch, 0) + 1
         finally:
             log.close()
-        os.replace(tmp, out)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise UserError(f"{out}: cannot write: {e.strerror or e}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        return counts
+
+    counts = write_atomically(out, write)
     return {"output": str(out), "events": sum(counts.values()), "channels": counts,
             "gyro_unit": gyro_unit, "scans": counts.get(LIDAR, 0),
             "duration_s": (events[-1][0] - events[0][0]) / 1e6 if events else math.nan}

@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -320,6 +321,22 @@ def rebased(f: m.Frame, origin: int) -> m.Frame:
     return f.replace(t=f.t - origin)
 
 
+def write_atomically(out: Path, write: Callable[[Path], dict[str, int]]) -> dict[str, int]:
+    """``write(tmp)`` into ``out.part``, then renamed to ``out``: a failure leaves nothing
+    (an OSError becomes a :class:`UserError` naming ``out``). Returns what ``write`` did."""
+    tmp = out.with_name(out.name + ".part")
+    try:
+        counts = write(tmp)
+        os.replace(tmp, out)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise UserError(f"{out}: cannot write: {e.strerror or e}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return counts
+
+
 def import_log(log: LcmLog, path: str | os.PathLike[str], gyro_unit: str = "deg"
                ) -> dict[str, Any]:
     """Write ``log`` as a recording at ``path`` (never overwritten; written to a temporary
@@ -353,9 +370,8 @@ def import_log(log: LcmLog, path: str | os.PathLike[str], gyro_unit: str = "deg"
         "topic_map": {k: v for k, v in TOPIC_MAP.items() if k in log.channels},
         "geometry_fit": None if fit is None else dataclasses.asdict(fit),
     }
-    tmp = out.with_name(out.name + ".part")
-    counts: dict[str, int] = {}
-    try:
+    def write(tmp: Path) -> dict[str, int]:
+        counts: dict[str, int] = {}
         w = RecordingWriter(tmp, header)
         try:
             for topic, f in frames:
@@ -363,13 +379,9 @@ def import_log(log: LcmLog, path: str | os.PathLike[str], gyro_unit: str = "deg"
                 counts[topic] = counts.get(topic, 0) + 1
         finally:
             w.close()
-        os.replace(tmp, out)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise UserError(f"{out}: cannot write: {e.strerror or e}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        return counts
+
+    counts = write_atomically(out, write)
     return {"output": str(out), "frames": sum(counts.values()), "topics": counts,
             "clock": log.clock, "gyro_unit": gyro_unit, "geometry_fit": header["geometry_fit"],
             "robot": {"wheel_radius": robot.wheel_radius, "wheel_base": robot.wheel_base}}
