@@ -305,6 +305,12 @@ def _print(r: dict[str, Any]) -> None:
                 print(f"  {name:<10} {s['ate_translation_rms_m'] * 100:7.2f} cm  "
                       f"{s['ate_heading_rms_deg']:6.2f} deg  {s['final_error_m'] * 100:7.2f} cm"
                       f"  ({s['scored']} poses)")
+        centre = tr.get("truth_turning_centre")
+        if centre:
+            cx, cy = centre["offset_m"]
+            print(f"  TRUE_POSE's origin sits {cx * 100:+.1f}, {cy * 100:+.1f} cm (body frame) "
+                  f"from the point the robot turns in place about (fit RMS "
+                  f"{centre['fit_rms_m'] * 1000:.1f} mm, {centre['samples']} samples)")
         arm = tr.get("lever_arm") or {}
         if arm.get("slam"):
             print("  with the lever arm to TRUE_POSE's origin fitted (per estimate, body frame):")

@@ -337,6 +337,102 @@ def _lever_arm_summary(est_t: I64, est: F64, truth: PoseSeries) -> dict[str, obj
                                                round(float(arm[1]), 4)]}
 
 
+IN_PLACE_MAX_TRANSLATION = 0.1
+"""An encoder interval turns in place when its wheels' mean travel is under this share of
+their differential travel (and the two wheels turn opposite ways)."""
+IN_PLACE_TRIM_NS = 150_000_000
+"""Each in-place span is trimmed by this much at both ends (the board's stamps are off the
+motion capture's by about a tenth of a second: ``--odometry-lag``)."""
+IN_PLACE_MIN_TURN_RAD = 0.5
+"""A span whose TRUE_POSE turns less than this is not used."""
+
+
+@dataclass(frozen=True, slots=True)
+class TurningCentre:
+    """Where TRUE_POSE's origin sits relative to the point the robot turns in place about
+    (:func:`truth_turning_centre`)."""
+
+    offset_m: tuple[float, float]
+    """In TRUE_POSE's body frame."""
+    fit_rms_m: float
+    """RMS residual of the circle fit."""
+    still_rms_m: float
+    """RMS spread of the same samples about their span's mean (no offset)."""
+    samples: int
+    spans: int
+
+    def summary(self) -> dict[str, object]:
+        return {"offset_m": [round(self.offset_m[0], 4), round(self.offset_m[1], 4)],
+                "fit_rms_m": round(self.fit_rms_m, 5), "still_rms_m": round(self.still_rms_m, 5),
+                "samples": self.samples, "spans": self.spans}
+
+
+def truth_turning_centre(log: LcmLog) -> TurningCentre | None:
+    """From TRUE_POSE and the wheel ticks alone (no estimate): over every span where the
+    wheels turn the robot in place (opposite, equal within :data:`IN_PLACE_MAX_TRANSLATION`,
+    trimmed by :data:`IN_PLACE_TRIM_NS`), TRUE_POSE's origin is taken to be a fixed centre per
+    span plus one body-frame offset ``c`` common to all: ``p = C_span + R(theta) c``, a linear
+    least-squares fit. ``c`` near zero says TRUE_POSE is at the turning centre; the lever arm
+    of :func:`lever_arm_ate` should come out near ``c`` if the estimate is of the turning
+    centre. None without MBOT_ENCODERS and TRUE_POSE or without a span turning at least
+    :data:`IN_PLACE_MIN_TURN_RAD`."""
+    enc, truth = log.encoders, log.poses.get(TRUE_POSE)
+    if enc is None or truth is None or len(enc) < 3 or len(truth) < 10:
+        return None
+    dl = np.diff(enc.left_ticks).astype(np.float64)
+    dr = np.diff(enc.right_ticks).astype(np.float64)
+    inplace = (dl * dr < 0) & (np.abs(dl + dr) < IN_PLACE_MAX_TRANSLATION * np.abs(dr - dl))
+    spans: list[tuple[int, int]] = []
+    k = 0
+    while k < inplace.shape[0]:
+        if not inplace[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < inplace.shape[0] and inplace[j + 1]:
+            j += 1
+        a, b = int(enc.t_ns[k]) + IN_PLACE_TRIM_NS, int(enc.t_ns[j + 1]) - IN_PLACE_TRIM_NS
+        if b > a:
+            spans.append((a, b))
+        k = j + 1
+    order = np.argsort(truth.t_ns, kind="stable")
+    tt, xyt = truth.t_ns[order], truth.xyt[order]
+    rows: list[F64] = []
+    rhs: list[F64] = []
+    still = 0.0
+    used = 0
+    picked: list[F64] = []
+    for a, b in spans:
+        m = (tt >= a) & (tt <= b)
+        p = xyt[m]
+        if p.shape[0] < 5 or float(np.ptp(np.unwrap(p[:, 2]))) < IN_PLACE_MIN_TURN_RAD:
+            continue
+        picked.append(p)
+    if not picked:
+        return None
+    n_span = len(picked)
+    for i, p in enumerate(picked):
+        n = p.shape[0]
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        ax = np.zeros((n, 2 * n_span + 2))
+        ay = np.zeros((n, 2 * n_span + 2))
+        ax[:, 2 * i] = 1.0
+        ay[:, 2 * i + 1] = 1.0
+        ax[:, -2], ax[:, -1] = c, -s
+        ay[:, -2], ay[:, -1] = s, c
+        rows += [ax, ay]
+        rhs += [p[:, 0], p[:, 1]]
+        still += float(((p[:, :2] - p[:, :2].mean(axis=0)) ** 2).sum())
+        used += n
+    a_mat = np.concatenate(rows)
+    b_vec = np.concatenate(rhs)
+    sol, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)
+    res = a_mat @ sol - b_vec
+    return TurningCentre((float(sol[-2]), float(sol[-1])),
+                         math.sqrt(float((res ** 2).sum()) / used), math.sqrt(still / used),
+                         used, n_span)
+
+
 def log_odometry_at(log: LcmLog, t: I64) -> F64 | None:
     """The log's own ODOMETRY at times ``t`` (float[N, 3]; None without two samples): the
     truth block's odometry baseline, whichever odometry the SLAM run used."""
@@ -371,6 +467,8 @@ def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
     out["slam_pose"] = None if s is None else s.summary()
     # the same, each estimate with the lever arm to TRUE_POSE's origin fitted (lever_arm_ate)
     ot = slam_t if odom_t is None else odom_t
+    centre = truth_turning_centre(log)
+    out["truth_turning_centre"] = None if centre is None else centre.summary()
     out["lever_arm"] = {"slam": _lever_arm_summary(slam_t, slam, truth),
                         "odometry": _lever_arm_summary(ot, odom, truth),
                         "slam_pose": None if sp is None else

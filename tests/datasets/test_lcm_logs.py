@@ -228,6 +228,26 @@ def test_lever_arm_ate_finds_the_truth_bodys_origin_off_the_turning_centre() -> 
     assert score.ate_translation_rms_m < 1e-9
     # without turning a lever arm moves nothing and is not fitted
     assert lever_arm_ate(t[:60], est[:60], gt) is None
+    # The same offset from TRUE_POSE and the wheel ticks alone (the turn in place: wheels
+    # opposite), no estimate involved.
+    from mbotd.datasets.botlab import truth_turning_centre
+    from mbotd.io.lcm import EncoderSeries, LcmLog
+
+    w = np.diff(th, prepend=0.0) * 1000.0  # ticks: opposite while turning in place
+    fwd = v * 4000.0
+    left = np.cumsum(fwd - w).astype(np.int64)
+    right = np.cumsum(fwd + w).astype(np.int64)
+    zero = np.zeros(n, dtype=np.int64)
+    log = LcmLog("synthetic", "aligned", 0, {}, {}, {}, poses={"TRUE_POSE": gt},
+                 encoders=EncoderSeries(t, left, right, zero, zero))
+    centre = truth_turning_centre(log)
+    assert centre is not None and centre.spans == 1
+    np.testing.assert_allclose(centre.offset_m, arm, atol=1e-6)
+    assert centre.fit_rms_m < 1e-6 < 0.01 < centre.still_rms_m
+    still = LcmLog("synthetic", "aligned", 0, {}, {}, {}, poses={"TRUE_POSE": gt},
+                   encoders=EncoderSeries(t, np.cumsum(fwd).astype(np.int64),
+                                          np.cumsum(fwd).astype(np.int64), zero, zero))
+    assert truth_turning_centre(still) is None
 
 
 # ----------------------------------------------------------------------------- real logs
@@ -363,6 +383,11 @@ def test_slam_log_on_the_moving_log_beats_odometry_and_slam_pose() -> None:
     # SLAM within 3 cm, far better than the log's odometry and its SLAM_POSE.
     arm = tr["lever_arm"]
     assert arm["slam"]["ate_translation_rms_m"] < 0.03
+    # ... and SLAM's arm is TRUE_POSE's own offset from the turning centre (found from the
+    # truth and the ticks alone) within a centimetre and a half: the frame, not the estimate
+    centre = tr["truth_turning_centre"]
+    assert math.hypot(*centre["offset_m"]) > 0.02 and centre["fit_rms_m"] < 0.002
+    assert math.dist(centre["offset_m"], arm["slam"]["lever_arm_m"]) < 0.015
     assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["odometry"]["ate_translation_rms_m"]
     assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["slam_pose"]["ate_translation_rms_m"]
 
@@ -472,3 +497,5 @@ def test_a_simulated_run_exported_as_an_lcm_log_reads_back_and_scores(tmp_path: 
     assert tr["ate_translation_rms_m"] < tr["odometry"]["ate_translation_rms_m"]
     arm = tr["lever_arm"]["slam"]["lever_arm_m"]
     assert math.hypot(*arm) < 0.005
+    centre = tr["truth_turning_centre"]  # the simulator's truth is the turning centre
+    assert centre is not None and math.hypot(*centre["offset_m"]) < 0.002
