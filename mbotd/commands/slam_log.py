@@ -54,8 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="LCM logs: the odometry SLAM uses: the log's ODOMETRY channel (log) or "
                    "mbotd's gyrodometry over MBOT_ENCODERS and MBOT_IMU, its wheel geometry "
                    "fitted to ODOMETRY (gyro); auto (default): gyro when the log has those "
-                   "channels, else log. The truth block's odometry baseline is always the "
-                   "log's ODOMETRY")
+                   "channels and its ODOMETRY moves and turns enough to fit the wheels to, "
+                   "else log. The truth block's odometry baseline is always the log's "
+                   "ODOMETRY")
     p.add_argument("--gyro-unit", choices=("auto", "deg", "rad"), default="auto",
                    help="LCM logs with gyrodometry: the MBOT_IMU gyro's unit per second; "
                    "auto (default): the one that matches the log's ODOMETRY turning, deg "
