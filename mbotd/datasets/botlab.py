@@ -242,18 +242,29 @@ class AteScore:
                 "final_error_m": round(self.final_error_m, 6), "scored": self.scored}
 
 
-def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
-    """:class:`AteScore` of ``est`` (float[N, 3], stamped ``est_t`` ns) against ``truth``;
-    None when no estimate lies within the truth's time span."""
+def _with_truth(est_t: I64, est: F64, truth: PoseSeries
+                ) -> tuple[I64, F64, F64, PoseSeries] | None:
+    """The stamps and poses of ``est`` within the truth's time span, the truth at them, and
+    the truth in time order; None when no estimate lies within it."""
     from mbotd.slam.evaluation import interpolate_trajectory
 
     t = np.asarray(est_t, dtype=np.int64)
     e = np.asarray(est, dtype=np.float64).reshape(-1, 3)
     order = np.argsort(truth.t_ns, kind="stable")
-    g, ok = interpolate_trajectory(truth.t_ns[order], truth.xyt[order], t)
+    sorted_truth = PoseSeries(truth.t_ns[order], truth.xyt[order])
+    g, ok = interpolate_trajectory(sorted_truth.t_ns, sorted_truth.xyt, t)
     if not ok.any():
         return None
-    e, g = e[ok], g[ok]
+    return t[ok], e[ok], g[ok], sorted_truth
+
+
+def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
+    """:class:`AteScore` of ``est`` (float[N, 3], stamped ``est_t`` ns) against ``truth``;
+    None when no estimate lies within the truth's time span."""
+    w = _with_truth(est_t, est, truth)
+    if w is None:
+        return None
+    _, e, g, _ = w
     # The rigid motion taking the first estimate onto the first truth pose.
     dth = float(g[0, 2] - e[0, 2])
     c, s = math.cos(dth), math.sin(dth)
@@ -265,14 +276,180 @@ def aligned_ate(est_t: I64, est: F64, truth: PoseSeries) -> AteScore | None:
     d2 = (ax - g[:, 0]) ** 2 + (ay - g[:, 1]) ** 2
     hd = wrap_angles(ath - g[:, 2])
     return AteScore(math.sqrt(float(d2.mean())), math.degrees(math.sqrt(float((hd ** 2).mean()))),
-                    math.sqrt(float(d2[-1])), int(ok.sum()))
+                    math.sqrt(float(d2[-1])), int(e.shape[0]))
+
+
+LEVER_ARM_MIN_TURN_RAD = 0.5
+"""Below this much heading change (from the first scored pose, at the widest) a lever arm
+moves no pose and cannot be fitted: none is (:func:`lever_arm_ate`)."""
+
+
+def lever_arm_ate(est_t: I64, est: F64, truth: PoseSeries) -> tuple[AteScore, F64] | None:
+    """:func:`aligned_ate` after moving every estimated pose by the lever arm ``c`` (m, in
+    the estimate's body frame) that fits the truth best, and that ``c``; None when no
+    estimate lies within the truth's time span or the estimate turns less than
+    :data:`LEVER_ARM_MIN_TURN_RAD` (``c`` then moves nothing).
+
+    Why: a motion-capture body's origin is wherever its markers' frame was defined, not
+    necessarily the robot's centre of rotation, which the odometry and SLAM estimate. In the
+    turning botlab log TRUE_POSE's origin circles 4-5 cm around the point the robot turns
+    in place about (wheel ticks equal and opposite), and the still scans before and after
+    the drive line up 10 cm off TRUE_POSE's relative pose: that is the frame, not the
+    estimate. With the heading aligned at the first pose, the aligned point
+    ``est_i + R(theta_i) c`` is linear in ``c``, so the fit is one linear least-squares
+    solve (two unknowns), the same for every estimate scored.
+    """
+    w = _with_truth(est_t, est, truth)
+    if w is None:
+        return None
+    t, e, g, sorted_truth = w
+    th = e[:, 2]
+    if float(np.abs(wrap_angles(th - th[0])).max()) < LEVER_ARM_MIN_TURN_RAD:
+        return None
+    dth = float(g[0, 2] - e[0, 2])
+    c, s = math.cos(dth), math.sin(dth)
+    x = e[:, 0] - e[0, 0]
+    y = e[:, 1] - e[0, 1]
+    # residual(c) = base + M c, M = R(dth) (R(theta_i) - R(theta_0)), per pose 2 x 2
+    bx = g[0, 0] + c * x - s * y - g[:, 0]
+    by = g[0, 1] + s * x + c * y - g[:, 1]
+    ci, si = np.cos(th) - math.cos(th[0]), np.sin(th) - math.sin(th[0])
+    # R(theta_i) - R(theta_0) = [[ci, -si], [si, ci]]; times R(dth) on the left
+    m11, m12 = c * ci - s * si, -(c * si + s * ci)
+    m21, m22 = s * ci + c * si, -s * si + c * ci
+    a = np.concatenate([np.c_[m11, m12], np.c_[m21, m22]])
+    b = -np.concatenate([bx, by])
+    arm, *_ = np.linalg.lstsq(a, b, rcond=None)
+    moved = e.copy()
+    moved[:, 0] += np.cos(th) * arm[0] - np.sin(th) * arm[1]
+    moved[:, 1] += np.sin(th) * arm[0] + np.cos(th) * arm[1]
+    score = aligned_ate(t, moved, sorted_truth)
+    assert score is not None
+    return score, np.asarray(arm, dtype=np.float64)
+
+
+def _lever_arm_summary(est_t: I64, est: F64, truth: PoseSeries) -> dict[str, object] | None:
+    r = lever_arm_ate(est_t, est, truth)
+    if r is None:
+        return None
+    score, arm = r
+    return {**score.summary(), "lever_arm_m": [round(float(arm[0]), 4),
+                                               round(float(arm[1]), 4)]}
+
+
+IN_PLACE_MAX_TRANSLATION = 0.1
+"""An encoder interval turns in place when its wheels' mean travel is under this share of
+their differential travel (and the two wheels turn opposite ways)."""
+IN_PLACE_TRIM_NS = 150_000_000
+"""Each in-place span is trimmed by this much at both ends (the board's stamps are off the
+motion capture's by about a tenth of a second: ``--odometry-lag``)."""
+IN_PLACE_MIN_TURN_RAD = 0.5
+"""A span whose TRUE_POSE turns less than this is not used."""
+
+
+@dataclass(frozen=True, slots=True)
+class TurningCentre:
+    """Where TRUE_POSE's origin sits relative to the point the robot turns in place about
+    (:func:`truth_turning_centre`)."""
+
+    offset_m: tuple[float, float]
+    """In TRUE_POSE's body frame."""
+    fit_rms_m: float
+    """RMS residual of the circle fit."""
+    still_rms_m: float
+    """RMS spread of the same samples about their span's mean (no offset)."""
+    samples: int
+    spans: int
+
+    def summary(self) -> dict[str, object]:
+        return {"offset_m": [round(self.offset_m[0], 4), round(self.offset_m[1], 4)],
+                "fit_rms_m": round(self.fit_rms_m, 5), "still_rms_m": round(self.still_rms_m, 5),
+                "samples": self.samples, "spans": self.spans}
+
+
+def truth_turning_centre(log: LcmLog) -> TurningCentre | None:
+    """From TRUE_POSE and the wheel ticks alone (no estimate): over every span where the
+    wheels turn the robot in place (opposite, equal within :data:`IN_PLACE_MAX_TRANSLATION`,
+    trimmed by :data:`IN_PLACE_TRIM_NS`), TRUE_POSE's origin is taken to be a fixed centre per
+    span plus one body-frame offset ``c`` common to all: ``p = C_span + R(theta) c``, a linear
+    least-squares fit. ``c`` near zero says TRUE_POSE is at the turning centre; the lever arm
+    of :func:`lever_arm_ate` should come out near ``c`` if the estimate is of the turning
+    centre. None without MBOT_ENCODERS and TRUE_POSE or without a span turning at least
+    :data:`IN_PLACE_MIN_TURN_RAD`."""
+    enc, truth = log.encoders, log.poses.get(TRUE_POSE)
+    if enc is None or truth is None or len(enc) < 3 or len(truth) < 10:
+        return None
+    dl = np.diff(enc.left_ticks).astype(np.float64)
+    dr = np.diff(enc.right_ticks).astype(np.float64)
+    inplace = (dl * dr < 0) & (np.abs(dl + dr) < IN_PLACE_MAX_TRANSLATION * np.abs(dr - dl))
+    spans: list[tuple[int, int]] = []
+    k = 0
+    while k < inplace.shape[0]:
+        if not inplace[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < inplace.shape[0] and inplace[j + 1]:
+            j += 1
+        a, b = int(enc.t_ns[k]) + IN_PLACE_TRIM_NS, int(enc.t_ns[j + 1]) - IN_PLACE_TRIM_NS
+        if b > a:
+            spans.append((a, b))
+        k = j + 1
+    order = np.argsort(truth.t_ns, kind="stable")
+    tt, xyt = truth.t_ns[order], truth.xyt[order]
+    rows: list[F64] = []
+    rhs: list[F64] = []
+    still = 0.0
+    used = 0
+    picked: list[F64] = []
+    for a, b in spans:
+        m = (tt >= a) & (tt <= b)
+        p = xyt[m]
+        if p.shape[0] < 5 or float(np.ptp(np.unwrap(p[:, 2]))) < IN_PLACE_MIN_TURN_RAD:
+            continue
+        picked.append(p)
+    if not picked:
+        return None
+    n_span = len(picked)
+    for i, p in enumerate(picked):
+        n = p.shape[0]
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        ax = np.zeros((n, 2 * n_span + 2))
+        ay = np.zeros((n, 2 * n_span + 2))
+        ax[:, 2 * i] = 1.0
+        ay[:, 2 * i + 1] = 1.0
+        ax[:, -2], ax[:, -1] = c, -s
+        ay[:, -2], ay[:, -1] = s, c
+        rows += [ax, ay]
+        rhs += [p[:, 0], p[:, 1]]
+        still += float(((p[:, :2] - p[:, :2].mean(axis=0)) ** 2).sum())
+        used += n
+    a_mat = np.concatenate(rows)
+    b_vec = np.concatenate(rhs)
+    sol, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)
+    res = a_mat @ sol - b_vec
+    return TurningCentre((float(sol[-2]), float(sol[-1])),
+                         math.sqrt(float((res ** 2).sum()) / used), math.sqrt(still / used),
+                         used, n_span)
+
+
+def log_odometry_at(log: LcmLog, t: I64) -> F64 | None:
+    """The log's own ODOMETRY at times ``t`` (float[N, 3]; None without two samples): the
+    truth block's odometry baseline, whichever odometry the SLAM run used."""
+    odo = log.poses.get(ODOMETRY)
+    if odo is None or len(odo) < 2:
+        return None
+    x, y, th = odometry_track(odo).at(np.asarray(t, dtype=np.int64))
+    return np.asarray(np.c_[x, y, th], dtype=np.float64)
 
 
 def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
-                 odom_t: I64 | None = None) -> dict[str, object] | None:
+                 odom_t: I64 | None = None, used: F64 | None = None
+                 ) -> dict[str, object] | None:
     """The ``truth`` block of ``slam-log`` for an LCM log with TRUE_POSE: SLAM's figures, and
     beside them the same for the log's ODOMETRY (at the scan times ``odom_t``, default
-    ``slam_t``) and its SLAM_POSE (at its own times); None without TRUE_POSE."""
+    ``slam_t``), its SLAM_POSE (at its own times) and, when SLAM used another odometry
+    (``used``, at ``odom_t``), that one (``odometry_used``); None without TRUE_POSE."""
     truth = log.poses.get(TRUE_POSE)
     if truth is None or len(truth) < 2:
         return None
@@ -282,9 +459,20 @@ def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
     out: dict[str, object] = {"source": TRUE_POSE, **mine.summary()}
     o = aligned_ate(slam_t if odom_t is None else odom_t, odom, truth)
     out["odometry"] = None if o is None else o.summary()
+    if used is not None:
+        u = aligned_ate(slam_t if odom_t is None else odom_t, used, truth)
+        out["odometry_used"] = None if u is None else u.summary()
     sp = log.poses.get(SLAM_POSE)
     s = None if sp is None else aligned_ate(sp.t_ns, sp.xyt, truth)
     out["slam_pose"] = None if s is None else s.summary()
+    # the same, each estimate with the lever arm to TRUE_POSE's origin fitted (lever_arm_ate)
+    ot = slam_t if odom_t is None else odom_t
+    centre = truth_turning_centre(log)
+    out["truth_turning_centre"] = None if centre is None else centre.summary()
+    out["lever_arm"] = {"slam": _lever_arm_summary(slam_t, slam, truth),
+                        "odometry": _lever_arm_summary(ot, odom, truth),
+                        "slam_pose": None if sp is None else
+                        _lever_arm_summary(sp.t_ns, sp.xyt, truth)}
     return out
 
 

@@ -21,6 +21,7 @@ from mbotd.datasets.botlab import (
     beam_times,
     compensated_beams,
     laser_log,
+    lever_arm_ate,
     sweep_fraction,
 )
 from mbotd.errors import UserError
@@ -202,6 +203,53 @@ def test_aligned_ate_ignores_a_rigid_offset_and_scores_the_rest() -> None:
     assert s2.ate_translation_rms_m == pytest.approx(0.3 / math.sqrt(10), abs=1e-6)
 
 
+def test_lever_arm_ate_finds_the_truth_bodys_origin_off_the_turning_centre() -> None:
+    """A robot that drives, turns in place and drives again, seen by a motion-capture body
+    whose origin sits 3 cm back and 4 cm left of the wheels' centre: the plain ATE charges
+    the estimate with the frames' difference, the lever-arm ATE finds it and scores ~0."""
+    n = 200
+    t = np.arange(n, dtype=np.int64) * 50_000_000
+    th = np.concatenate([np.zeros(60), np.linspace(0, 2.0, 80), np.full(60, 2.0)])
+    v = np.r_[np.full(60, 0.025), np.zeros(80), np.full(60, 0.025)]
+    x = np.cumsum(v * np.cos(th))
+    y = np.cumsum(v * np.sin(th))
+    arm = np.array([-0.03, 0.04])
+    mx = x + np.cos(th) * arm[0] - np.sin(th) * arm[1]
+    my = y + np.sin(th) * arm[0] + np.cos(th) * arm[1]
+    c, s = math.cos(0.3), math.sin(0.3)  # the motion capture's frame: rotated and moved
+    gt = PoseSeries(t, np.c_[2.0 + c * mx - s * my, -1.0 + s * mx + c * my, th + 0.3])
+    est = np.c_[x, y, th]  # the wheels' centre, in the odometry's frame
+    plain = aligned_ate(t, est, gt)
+    assert plain is not None and plain.ate_translation_rms_m > 0.03
+    r = lever_arm_ate(t, est, gt)
+    assert r is not None
+    score, fitted = r
+    np.testing.assert_allclose(fitted, arm, atol=1e-9)
+    assert score.ate_translation_rms_m < 1e-9
+    # without turning a lever arm moves nothing and is not fitted
+    assert lever_arm_ate(t[:60], est[:60], gt) is None
+    # The same offset from TRUE_POSE and the wheel ticks alone (the turn in place: wheels
+    # opposite), no estimate involved.
+    from mbotd.datasets.botlab import truth_turning_centre
+    from mbotd.io.lcm import EncoderSeries, LcmLog
+
+    w = np.diff(th, prepend=0.0) * 1000.0  # ticks: opposite while turning in place
+    fwd = v * 4000.0
+    left = np.cumsum(fwd - w).astype(np.int64)
+    right = np.cumsum(fwd + w).astype(np.int64)
+    zero = np.zeros(n, dtype=np.int64)
+    log = LcmLog("synthetic", "aligned", 0, {}, {}, {}, poses={"TRUE_POSE": gt},
+                 encoders=EncoderSeries(t, left, right, zero, zero))
+    centre = truth_turning_centre(log)
+    assert centre is not None and centre.spans == 1
+    np.testing.assert_allclose(centre.offset_m, arm, atol=1e-6)
+    assert centre.fit_rms_m < 1e-6 < 0.01 < centre.still_rms_m
+    still = LcmLog("synthetic", "aligned", 0, {}, {}, {}, poses={"TRUE_POSE": gt},
+                   encoders=EncoderSeries(t, np.cumsum(fwd).astype(np.int64),
+                                          np.cumsum(fwd).astype(np.int64), zero, zero))
+    assert truth_turning_centre(still) is None
+
+
 # ----------------------------------------------------------------------------- real logs
 
 def test_lcm_gen_fingerprints_and_decoding_agree(tmp_path: Path) -> None:
@@ -310,18 +358,38 @@ def test_slam_log_on_a_still_log_without_truth() -> None:
 def test_slam_log_on_the_moving_log_beats_odometry_and_slam_pose() -> None:
     rc, out, _ = run_cli(["slam-log", str(shared(SQUARE)), "--json"])
     assert rc == 0
-    tr = json.loads(out)["truth"]
+    r0 = json.loads(out)
+    tr = r0["truth"]
     assert tr["scored"] >= 90 and tr["slam_pose"]["scored"] >= 80
     mine = tr["ate_translation_rms_m"]
     assert mine < tr["odometry"]["ate_translation_rms_m"]
     assert mine < 0.75 * tr["slam_pose"]["ate_translation_rms_m"]
     assert tr["ate_heading_rms_deg"] < tr["odometry"]["ate_heading_rms_deg"]
-    # mbotd's gyrodometry over the log's ticks and gyro: the heading the wheels lose, kept.
-    rc, out, _ = run_cli(["slam-log", str(SQUARE), "--json", "--odometry", "gyro"])
+    # By default (--odometry auto) SLAM runs on mbotd's gyrodometry over the log's ticks and
+    # gyro (deg/s, found from the data): the heading the wheels lose, kept.
+    assert r0["lcm"]["odometry"] == "gyro" and r0["lcm"]["gyro_unit"] == "deg"
+    tg = tr["odometry_used"]
+    assert tg["ate_heading_rms_deg"] < 0.5 * tr["odometry"]["ate_heading_rms_deg"]
+    assert mine < tg["ate_translation_rms_m"]
+    # ... and that is better than SLAM on the log's own ODOMETRY, which the wheels turn
+    rc, out, _ = run_cli(["slam-log", str(SQUARE), "--json", "--odometry", "log"])
     assert rc == 0
-    tg = json.loads(out)["truth"]
-    assert tg["odometry"]["ate_heading_rms_deg"] < 0.5 * tr["odometry"]["ate_heading_rms_deg"]
-    assert tg["ate_translation_rms_m"] < tg["odometry"]["ate_translation_rms_m"]
+    rl = json.loads(out)
+    assert rl["lcm"]["odometry"] == "log" and "odometry_used" not in rl["truth"]
+    assert rl["truth"]["odometry"] == tr["odometry"]
+    assert mine < rl["truth"]["ate_translation_rms_m"]
+    assert tr["ate_heading_rms_deg"] < rl["truth"]["ate_heading_rms_deg"]
+    # The lever arm to TRUE_POSE's origin (lever_arm_ate), fitted for each estimate alike:
+    # SLAM within 3 cm, far better than the log's odometry and its SLAM_POSE.
+    arm = tr["lever_arm"]
+    assert arm["slam"]["ate_translation_rms_m"] < 0.03
+    # ... and SLAM's arm is TRUE_POSE's own offset from the turning centre (found from the
+    # truth and the ticks alone) within a centimetre and a half: the frame, not the estimate
+    centre = tr["truth_turning_centre"]
+    assert math.hypot(*centre["offset_m"]) > 0.02 and centre["fit_rms_m"] < 0.002
+    assert math.dist(centre["offset_m"], arm["slam"]["lever_arm_m"]) < 0.015
+    assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["odometry"]["ate_translation_rms_m"]
+    assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["slam_pose"]["ate_translation_rms_m"]
 
 
 def _turning(t_ns: np.ndarray) -> np.ndarray:
@@ -374,3 +442,60 @@ def test_slam_log_estimates_the_moving_logs_odometry_lag() -> None:
     assert r["truth"]["odometry"] == r0["truth"]["odometry"]
     rc, _, err = run_cli(["slam-log", str(SQUARE), "--odometry-lag", "soon"])
     assert rc == 2 and "--odometry-lag soon" in err
+
+
+def test_the_gyro_unit_and_the_odometry_source_come_from_the_log() -> None:
+    """The turning 2017 log's gyro is in deg/s; the same rates written in rad/s are found
+    to be rad/s; a log that does not turn falls back on deg, and says it did not estimate;
+    a log with ticks, gyro and ODOMETRY runs SLAM on the gyrodometry."""
+    import dataclasses
+
+    from mbotd.io.lcm import ImuSeries
+    from mbotd.io.lcm_import import gyro_unit_of, odometry_source_of, resolve_gyro_unit
+
+    log = read_lcm_log(shared(SQUARE))
+    assert gyro_unit_of(log) == ("deg", True)
+    imu = log.imu
+    assert imu is not None
+    in_rad = dataclasses.replace(log, imu=ImuSeries(imu.t_ns, imu.gyro * (math.pi / 180.0),
+                                                    imu.accel))
+    assert gyro_unit_of(in_rad) == ("rad", True)
+    assert resolve_gyro_unit(in_rad, "auto") == "rad"
+    assert resolve_gyro_unit(in_rad, "deg") == "deg"
+    assert odometry_source_of(log) == "gyro"
+    assert odometry_source_of(dataclasses.replace(log, imu=None)) == "log"
+    still = read_lcm_log(shared(OFFCENTRE))
+    assert gyro_unit_of(still) == ("deg", False)
+
+
+def test_a_simulated_run_exported_as_an_lcm_log_reads_back_and_scores(tmp_path: Path) -> None:
+    """The shipped simulated event-1 recording written as a botlab LCM log (lcm_export) goes
+    through the real logs' path: the gyro unit (written in deg/s, then in rad/s) is found,
+    SLAM runs on the gyrodometry, scores under a centimetre against the simulator's truth,
+    and the lever-arm fit finds no arm where there is none."""
+    from mbotd.io.lcm_export import export_lcm
+
+    rec = ROOT / "recordings" / "sample-event1.msgpack"
+    out = tmp_path / "sim.log"
+    rep = export_lcm(rec, out)
+    assert rep["scans"] >= 80 and rep["channels"]["TRUE_POSE"] >= 800
+    with pytest.raises(UserError, match="file exists"):
+        export_lcm(rec, out)
+    log = read_lcm_log(out)
+    assert len(log.lidar) == rep["scans"] and log.imu is not None
+    from mbotd.io.lcm_import import gyro_unit_of
+
+    assert gyro_unit_of(log) == ("deg", True)
+    export_lcm(rec, tmp_path / "rad.log", gyro_unit="rad")
+    assert gyro_unit_of(read_lcm_log(tmp_path / "rad.log")) == ("rad", True)
+    rc, text, _ = run_cli(["slam-log", str(out), "--json"])
+    assert rc == 0
+    r = json.loads(text)
+    assert r["lcm"]["odometry"] == "gyro" and r["lcm"]["gyro_unit"] == "deg"
+    tr = r["truth"]
+    assert tr["ate_translation_rms_m"] < 0.01
+    assert tr["ate_translation_rms_m"] < tr["odometry"]["ate_translation_rms_m"]
+    arm = tr["lever_arm"]["slam"]["lever_arm_m"]
+    assert math.hypot(*arm) < 0.005
+    centre = tr["truth_turning_centre"]  # the simulator's truth is the turning centre
+    assert centre is not None and math.hypot(*centre["offset_m"]) < 0.002
