@@ -12,7 +12,8 @@ the ATE (first poses aligned, RMS translation and heading, final error) of SLAM,
 log's ODOMETRY and its ``SLAM_POSE`` as the baselines of the same run, the odometry's time
 shift (estimated as ``slam-log`` does, unless ``--no-lag``), the wall time, and the ATE of
 SLAM, ODOMETRY and SLAM_POSE with the lever arm to TRUE_POSE's origin fitted to each
-(``truth.lever_arm``); then one JSON line with every figure. Nothing is tuned to a log: the
+(``truth.lever_arm``), and against TRUE_POSE moved to its turning centre found from the truth
+and the ticks alone (``truth.at_turning_centre``); then one JSON line with every figure. Nothing is tuned to a log: the
 SLAM parameters are the defaults with the settings derived from the log.
 
 ``--simulate SEEDS``: the check that cannot overfit. Per seed, event 1 (the 1 m square) runs
@@ -122,9 +123,11 @@ def _deg(v: float | None) -> str:
     return "-" if v is None else f"{v:.2f}"
 
 
-def _arm(t: dict[str, Any], key: str) -> str:
-    """The ATE (cm) with the lever arm to TRUE_POSE's origin fitted, or '-'."""
-    s = (t.get("lever_arm") or {}).get(key)
+def _arm(t: dict[str, Any], key: str, block: str = "lever_arm") -> str:
+    """The ATE (cm) in ``block``: ``lever_arm`` (the arm to TRUE_POSE's origin fitted per
+    estimate) or ``at_turning_centre`` (TRUE_POSE moved to its truth-only turning centre), or
+    '-'."""
+    s = (t.get(block) or {}).get(key)
     return "-" if not s else f"{s['ate_translation_rms_m'] * 100:.2f}"
 
 
@@ -163,7 +166,8 @@ def main() -> int:
                     rows.append(run_one(path, seed, odo, a.particles, not a.no_lag))
     print(f"{'log':<40} {'odometry':<8} {'seed':>4}  {'SLAM ATE':>9} {'head':>6} {'final':>7}"
           f"  {'odo ATE':>8} {'head':>6}  {'SLAM_POSE':>9} {'head':>6}  {'wall s':>6}"
-          f"  {'lag s':>5}  {'arm: SLAM':>9} {'odo':>6} {'S_POSE':>6}")
+          f"  {'lag s':>5}  {'arm: SLAM':>9} {'odo':>6} {'S_POSE':>6}"
+          f"  {'ctr: SLAM':>9} {'odo':>6} {'S_POSE':>6}")
     for r in rows:
         t = r["truth"]
         o, s = t["odometry"], t["slam_pose"] or {}
@@ -174,7 +178,9 @@ def main() -> int:
               f"{_cm(s.get('ate_translation_rms_m')):>9} "
               f"{_deg(s.get('ate_heading_rms_deg')):>6}  {r['wall_s']:6.1f}  "
               f"{r['odometry_lag_s']:5.2f}  {_arm(t, 'slam'):>9} {_arm(t, 'odometry'):>6} "
-              f"{_arm(t, 'slam_pose'):>6}")
+              f"{_arm(t, 'slam_pose'):>6}  {_arm(t, 'slam', 'at_turning_centre'):>9} "
+              f"{_arm(t, 'odometry', 'at_turning_centre'):>6} "
+              f"{_arm(t, 'slam_pose', 'at_turning_centre'):>6}")
     summary: dict[str, Any] = {}
     for key in sorted({(r["log"], r["odometry"]) for r in rows}):
         sel = [r["truth"]["ate_translation_rms_m"] for r in rows

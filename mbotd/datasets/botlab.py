@@ -433,6 +433,20 @@ def truth_turning_centre(log: LcmLog) -> TurningCentre | None:
                          used, n_span)
 
 
+def truth_at_turning_centre(truth: PoseSeries, centre: TurningCentre) -> PoseSeries:
+    """TRUE_POSE moved from its origin to the turning centre :func:`truth_turning_centre`
+    found from the truth and the wheel ticks alone: ``p - R(theta) c``. Scoring against it
+    asks nothing of the estimates (unlike :func:`lever_arm_ate`, fitted per estimate), so it
+    is the fair figure when the motion-capture origin is off the point odometry and SLAM
+    estimate."""
+    cx, cy = centre.offset_m
+    th = truth.xyt[:, 2]
+    moved = truth.xyt.copy()
+    moved[:, 0] -= np.cos(th) * cx - np.sin(th) * cy
+    moved[:, 1] -= np.sin(th) * cx + np.cos(th) * cy
+    return PoseSeries(truth.t_ns.copy(), moved)
+
+
 def log_odometry_at(log: LcmLog, t: I64) -> F64 | None:
     """The log's own ODOMETRY at times ``t`` (float[N, 3]; None without two samples): the
     truth block's odometry baseline, whichever odometry the SLAM run used."""
@@ -473,6 +487,19 @@ def truth_report(log: LcmLog, slam_t: I64, slam: F64, odom: F64,
                         "odometry": _lever_arm_summary(ot, odom, truth),
                         "slam_pose": None if sp is None else
                         _lever_arm_summary(sp.t_ns, sp.xyt, truth)}
+    # the same against TRUE_POSE moved to that truth-only turning centre (no fit per estimate)
+    if centre is None:
+        out["at_turning_centre"] = None
+    else:
+        moved = truth_at_turning_centre(truth, centre)
+
+        def at_centre(t: I64, e: F64) -> dict[str, float | int] | None:
+            r = aligned_ate(t, e, moved)
+            return None if r is None else r.summary()
+
+        out["at_turning_centre"] = {
+            "slam": at_centre(slam_t, slam), "odometry": at_centre(ot, odom),
+            "slam_pose": None if sp is None else at_centre(sp.t_ns, sp.xyt)}
     return out
 
 

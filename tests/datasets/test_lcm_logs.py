@@ -248,6 +248,13 @@ def test_lever_arm_ate_finds_the_truth_bodys_origin_off_the_turning_centre() -> 
                    encoders=EncoderSeries(t, np.cumsum(fwd).astype(np.int64),
                                           np.cumsum(fwd).astype(np.int64), zero, zero))
     assert truth_turning_centre(still) is None
+    # TRUE_POSE moved to that centre (truth and ticks only) is the wheels' centre, so the
+    # unfitted estimate scores ~0 against it
+    from mbotd.datasets.botlab import truth_at_turning_centre
+
+    moved = truth_at_turning_centre(gt, centre)
+    fair = aligned_ate(t, est, moved)
+    assert fair is not None and fair.ate_translation_rms_m < 1e-5
 
 
 # ----------------------------------------------------------------------------- real logs
@@ -390,6 +397,12 @@ def test_slam_log_on_the_moving_log_beats_odometry_and_slam_pose() -> None:
     assert math.dist(centre["offset_m"], arm["slam"]["lever_arm_m"]) < 0.015
     assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["odometry"]["ate_translation_rms_m"]
     assert arm["slam"]["ate_translation_rms_m"] < 0.5 * arm["slam_pose"]["ate_translation_rms_m"]
+    # Against TRUE_POSE moved to that truth-only centre (nothing fitted to any estimate):
+    # SLAM within the issue's 3 cm, far better than the log's odometry and its SLAM_POSE
+    fair = tr["at_turning_centre"]
+    assert fair["slam"]["ate_translation_rms_m"] < 0.03
+    assert fair["slam"]["ate_translation_rms_m"] < 0.5 * fair["odometry"]["ate_translation_rms_m"]
+    assert fair["slam"]["ate_translation_rms_m"] < 0.5 * fair["slam_pose"]["ate_translation_rms_m"]
 
 
 def _turning(t_ns: np.ndarray) -> np.ndarray:
