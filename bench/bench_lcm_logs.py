@@ -14,7 +14,8 @@ shift (estimated as ``slam-log`` does, unless ``--no-lag``), the wall time, and 
 SLAM, ODOMETRY and SLAM_POSE with the lever arm to TRUE_POSE's origin fitted to each
 (``truth.lever_arm``), and against TRUE_POSE moved to its turning centre found from the truth
 and the ticks alone (``truth.at_turning_centre``); then one JSON line with every figure.
-Nothing is tuned to a log: the SLAM parameters are the defaults with the settings derived from the log.
+Nothing is tuned to a log: the SLAM parameters are the defaults with the settings derived
+from the log.
 
 ``--simulate SEEDS``: the check that cannot overfit. Per seed, event 1 (the 1 m square) runs
 in the simulator with its lidar set to the moving real log's beam count and scan rate (its
