@@ -84,30 +84,67 @@ from asyncio import events
 OUT = os.environ["MBOTD_BENCH_HOLDERS"]
 MAIN = threading.get_ident()
 start = [None]
-calls = {}
+last = [0.0]
+samples = []  # (monotonic start, callback name, on-loop CPU ms) of every callback
 gcs = []
 _run = events.Handle._run
 
 def _name(cb):
     owner = getattr(cb, "__self__", None)
     if isinstance(owner, asyncio.Task):
-        return "task " + owner.get_name()
-    return getattr(cb, "__qualname__", type(cb).__name__)
+        name = owner.get_name()
+        if name.startswith("Task-"):  # unnamed: say which coroutine
+            name = getattr(owner.get_coro(), "__qualname__", name)
+        return "task " + name
+    name = getattr(cb, "__qualname__", None)
+    if name is None:
+        inner = getattr(cb, "func", None)  # functools.partial
+        name = getattr(inner, "__qualname__", type(cb).__name__)
+    return name
 
-last = [0.0]
-slow = []
+cur = [0.0]  # loop time of the callback running now
+offloop = [0.0]  # CPU of executor work run inline (virtual time): live, it is off the loop
+if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
+    # Prepared as a live run is (runtime._prepare_live): kernels loaded, start-up frozen.
+    import functools
+    from mbotd.warmup import warm_kernels
+    warm_kernels()
+    gc.collect()
+    gc.freeze()
+    from mbotd import clock as _clock
+
+    def _timed(fn):
+        if getattr(fn, "_bench_timed", False):
+            return fn
+        @functools.wraps(fn)
+        def inner(*a):
+            c = time.thread_time()
+            try:
+                return fn(*a)
+            finally:
+                offloop[0] += time.thread_time() - c
+        inner._bench_timed = True
+        return inner
+    _rb = _clock.Clock.run_blocking
+    async def run_blocking(self, executor, fn, *args, cost=None):
+        return await _rb(self, executor, _timed(fn), *args, cost=cost)
+    _clock.Clock.run_blocking = run_blocking
+    _rie = _clock.VirtualEventLoop.run_in_executor
+    def run_in_executor(self, executor, func, *args):
+        return _rie(self, executor, _timed(func), *args)
+    _clock.VirtualEventLoop.run_in_executor = run_in_executor
 
 def run(self):
+    now = cur[0] = self._loop.time()  # virtual seconds under the virtual clock
     c0 = time.thread_time()
+    o0 = offloop[0]
     _run(self)
-    cpu = (time.thread_time() - c0) * 1e3
+    cpu = (time.thread_time() - c0 - (offloop[0] - o0)) * 1e3
     name = _name(self._callback)
-    now = time.monotonic()
     if name == "task monitor":
         start[0] = start[0] or now
         last[0] = now
-    if cpu > 0.5 and start[0] is not None and now - start[0] > 1.0:
-        slow.append((now, name, cpu))
+    samples.append((now, name, cpu))
 events.Handle._run = run
 _t = [0.0]
 
@@ -116,21 +153,19 @@ def on_gc(phase, info):
         return
     if phase == "start":
         _t[0] = time.perf_counter()
-    elif start[0] is not None and time.monotonic() - start[0] > 1.0:
-        gcs.append((time.monotonic(), info["generation"], (time.perf_counter() - _t[0]) * 1e3))
+    elif start[0] is not None and cur[0] - start[0] > 1.0:
+        gcs.append((cur[0], info["generation"], (time.perf_counter() - _t[0]) * 1e3))
 gc.callbacks.append(on_gc)
 
 def dump():
-    # Up to the monitor's last tick: the run's shutdown is not part of it.
-    for now, name, cpu in slow:
-        if now <= last[0]:
-            c = calls.setdefault(name, [0, 0, 0.0])
-            c[0] += 1
-            c[1] += cpu > 1.0
-            c[2] = max(c[2], cpu)
+    # After the first second and up to the monitor's last tick: the run's start-up and
+    # shutdown are not part of it. Times relative to the monitor's first tick.
+    t0 = start[0] or 0.0
+    keep = [(round(t - t0, 6), n, round(c, 4)) for t, n, c in samples
+            if start[0] is not None and t - t0 > 1.0 and t <= last[0]]
     gcs[:] = [g[1:] for g in gcs if g[0] <= last[0]]
     with open(OUT, "w") as f:
-        json.dump({"callbacks": calls, "gc": gcs}, f)
+        json.dump({"samples": keep, "gc": gcs, "span_s": last[0] - t0}, f)
 import atexit
 atexit.register(dump)
 from mbotd.cli import main
@@ -139,31 +174,115 @@ sys.exit(main())
 """Instrumentation for ``--holders``: in the event's own process, every loop callback's CPU
 time on the loop thread (``thread_time``: what the process itself holds the loop for, unlike
 the wall-clock lag, which a loaded machine's scheduler inflates) and every garbage-collection
-pause on it, after the first second of the run."""
+pause on it, after the first second of the run. Its own cost (two clock reads and a list
+append per callback, about 1 us) is in no figure: each callback is timed inside."""
 
-UNTUNED = ["run.switch_interval_ms=5", "run.warm_kernels=false", "run.gc_freeze=false"]
-"""The runtime's loop settings off (Python's 5 ms switch interval, kernels loaded on first
-use, no ``gc.freeze``): the ``no-gui-untuned`` baseline."""
+WINDOW_S = 0.05
+"""The lag monitor's tick: what the loop's callbacks may hold it for in one tick is the budget
+(:data:`WINDOW_BUDGET_MS` of CPU per window)."""
+WINDOW_BUDGET_MS = 2.0
+CALLBACK_BUDGET_MS = 1.0
+
+
+def is_simulator(callback: str) -> bool:
+    """The simulated world's and devices' own tasks (``sim``, ``sim/pico``, ``sim/lidar``):
+    in the simulator they share the loop, on the robot they do not exist."""
+    return callback == "task sim" or callback.startswith("task sim/")
 
 
 def holders_summary(path: Path) -> dict[str, Any]:
-    """The ``--holders`` figures: the worst callback CPU time and GC pause after the first
-    second, and the callbacks that held the loop longest."""
+    """The ``--holders`` figures after the first second: per callback (a task, or a plain
+    callback by its qualified name) the count, p50, p99 and worst on-loop CPU time, and its
+    worst in each second; the sum of every callback's CPU in each 50 ms window (its worst, p99
+    and how many exceed 2 ms, with the callbacks of the worst one); the GC pauses."""
     if not path.exists():
         return {"error": "no instrumentation output"}
     d = json.loads(path.read_text())
-    calls = d["callbacks"]
-    top = sorted(calls.items(), key=lambda kv: -kv[1][2])[:5]
+    samples = d["samples"]
     gcs = d["gc"]
+    by: dict[str, list[tuple[float, float]]] = {}
+    windows: dict[int, float] = {}
+    robot: dict[int, float] = {}
+    contents: dict[int, list[tuple[str, float]]] = {}
+    for t, name, cpu in samples:
+        by.setdefault(name, []).append((t, cpu))
+        w = int(t / WINDOW_S)
+        windows[w] = windows.get(w, 0.0) + cpu
+        if not is_simulator(name):
+            robot[w] = robot.get(w, 0.0) + cpu
+        if cpu >= 0.05:
+            contents.setdefault(w, []).append((name, cpu))
+    per: dict[str, dict[str, Any]] = {}
+    for name, v in by.items():
+        cpu = np.asarray([c for _, c in v])
+        seconds: dict[int, float] = {}
+        for t, c in v:
+            seconds[int(t)] = max(seconds.get(int(t), 0.0), c)
+        per[name] = {"n": len(v), "p50_ms": round(float(np.percentile(cpu, 50)), 3),
+                     "p99_ms": round(float(np.percentile(cpu, 99)), 3),
+                     "max_ms": round(float(cpu.max()), 3),
+                     "over_0.5ms": int((cpu > 0.5).sum()),
+                     "over_1ms": int((cpu > CALLBACK_BUDGET_MS).sum()),
+                     "max_per_second_ms": [round(seconds.get(s, 0.0), 2)
+                                           for s in range(1, max(seconds) + 1)]}
+    # Every window of the measured span, the empty ones too (their sum is 0).
+    n_windows = max(len(windows), int((float(d["span_s"]) - 1.0) / WINDOW_S))
+    wsum = np.zeros(max(1, n_windows))
+    wsum[:len(windows)] = list(windows.values())
+    rsum = np.zeros(max(1, n_windows))
+    rsum[:len(robot)] = list(robot.values())
+    worst_w = max(windows, key=lambda k: windows[k]) if windows else None
+    worst_cb = max(per.items(), key=lambda kv: kv[1]["max_ms"]) if per else ("", {"max_ms": 0})
     return {
-        "callback_cpu_max_ms": round(max((c[2] for c in calls.values()), default=0.0), 3),
-        "callbacks_over_1ms": sum(c[1] for c in calls.values()),
-        "top": {k: {"over_0.5ms": v[0], "over_1ms": v[1], "max_ms": round(v[2], 3)}
-                for k, v in top},
+        "callback_cpu_max_ms": round(float(worst_cb[1]["max_ms"]), 3),
+        "callback_cpu_max_by": worst_cb[0],
+        "callbacks_over_1ms": sum(v["over_1ms"] for v in per.values()),
+        # The JSON keeps the callbacks that ever held the loop 0.1 ms or more.
+        "callbacks": {k: v for k, v in sorted(per.items(), key=lambda kv: -kv[1]["max_ms"])
+                      if v["max_ms"] >= 0.1},
+        "window_cpu_max_ms": round(float(wsum.max()), 3),
+        "window_cpu_p99_ms": round(float(np.percentile(wsum, 99)), 3),
+        "windows_over_2ms": int((wsum > WINDOW_BUDGET_MS).sum()),
+        "windows": int(len(wsum)),
+        # The same without the simulated devices' tasks (the robot has none of them).
+        "robot_window_cpu_max_ms": round(float(rsum.max()), 3),
+        "robot_window_cpu_p99_ms": round(float(np.percentile(rsum, 99)), 3),
+        "robot_windows_over_2ms": int((rsum > WINDOW_BUDGET_MS).sum()),
+        "worst_window": {"at_s": round(worst_w * WINDOW_S, 2) if worst_w is not None else None,
+                         "callbacks": sorted(([n, round(c, 3)] for n, c in
+                                              contents.get(worst_w, [])),
+                                             key=lambda x: -x[1])[:8]},
         "gc_pauses": len(gcs),
         "gc_max_ms": round(max((g[1] for g in gcs), default=0.0), 3),
         "gc_over_1ms": sum(1 for g in gcs if g[1] > 1.0),
     }
+
+
+def print_holders(h: dict[str, Any], indent: str) -> None:
+    """The per-callback table of :func:`holders_summary`: the busiest callbacks first."""
+    if "error" in h:
+        print(f"{indent}{h['error']}")
+        return
+    print(f"{indent}loop callbacks after the first second: worst CPU "
+          f"{h['callback_cpu_max_ms']} ms ({h['callback_cpu_max_by']}), "
+          f"{h['callbacks_over_1ms']} over {CALLBACK_BUDGET_MS} ms; per {WINDOW_S * 1e3:g} ms "
+          f"window: worst {h['window_cpu_max_ms']} ms, p99 {h['window_cpu_p99_ms']} ms, "
+          f"{h['windows_over_2ms']} of {h['windows']} over {WINDOW_BUDGET_MS} ms (worst at "
+          f"{h['worst_window']['at_s']} s: {h['worst_window']['callbacks']}); without the "
+          f"simulator's tasks: worst {h['robot_window_cpu_max_ms']} ms, p99 "
+          f"{h['robot_window_cpu_p99_ms']} ms, {h['robot_windows_over_2ms']} over; GC pauses "
+          f"{h['gc_pauses']}, worst {h['gc_max_ms']} ms", flush=True)
+    print(f"{indent}{'callback':<34} {'n':>6} {'p50':>6} {'p99':>6} {'max':>6} {'>0.5':>5} "
+          f"{'>1':>4}  worst per second (ms)")
+    for name, v in list(h["callbacks"].items())[:12]:
+        print(f"{indent}{name[:34]:<34} {v['n']:>6} {v['p50_ms']:>6.3f} {v['p99_ms']:>6.3f} "
+              f"{v['max_ms']:>6.3f} {v['over_0.5ms']:>5} {v['over_1ms']:>4}  "
+              f"{' '.join(f'{x:.2f}' for x in v['max_per_second_ms'])}", flush=True)
+
+
+UNTUNED = ["run.switch_interval_ms=5", "run.warm_kernels=false", "run.gc_freeze=false"]
+"""The runtime's loop settings off (Python's 5 ms switch interval, kernels loaded on first
+use, no ``gc.freeze``): the ``no-gui-untuned`` baseline."""
 
 
 EMPTY_LOOP = r"""
@@ -223,18 +342,22 @@ def run_mode(mode: str, seed: int, out: Path, holders: bool = False) -> dict[str
     port = free_port()
     rec_dir = out / mode
     hold_file = out / f"{mode}-holders.json"
+    holders = holders or mode == "profile"
     prog = HOLDERS if holders else "import sys; from mbotd.cli import main; sys.exit(main())"
     cmd = [sys.executable, "-c", prog,
            "event", "-n", "2", "--json", "--seed", str(seed),
            "--set", f"recording.directory='{rec_dir}'"]
-    if mode.startswith("no-gui"):
+    if mode == "profile":
+        pass  # virtual time: the same work as live, deterministic and independent of the load
+    elif mode.startswith("no-gui"):
         cmd += ["--set", "run.virtual_time=false"]
     else:
         cmd += ["--gui", "--set", f"gui.port={port}"]
     if mode.endswith("-untuned"):
         for kv in UNTUNED:
             cmd += ["--set", kv]
-    env = {**os.environ, "MBOTD_BENCH_HOLDERS": str(hold_file)}
+    env = {**os.environ, "MBOTD_BENCH_HOLDERS": str(hold_file),
+           "MBOTD_BENCH_VIRTUAL": "1" if mode == "profile" else "0"}
     client = None
     if mode in ("gui-client", "gui-slow"):
         client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port),
@@ -332,11 +455,7 @@ def main() -> None:
                   f"{r['seconds_over_target']} s over {TARGET_P99_MS} ms", flush=True)
             print(f"{'':<11} per second: {r['p99_per_second_ms']}", flush=True)
             if r["holders"]:
-                h = r["holders"]
-                print(f"{'':<11} loop callbacks after the first second: worst CPU "
-                      f"{h.get('callback_cpu_max_ms')} ms, {h.get('callbacks_over_1ms')} over "
-                      f"1 ms; GC pauses {h.get('gc_pauses')}, worst {h.get('gc_max_ms')} ms; "
-                      f"top {h.get('top')}", flush=True)
+                print_holders(r["holders"], " " * 11)
             if r["client"] or r["gui_status"]:
                 print(f"{'':<11} client {r['client']}  gui {r['gui_status']}", flush=True)
                 print(f"{'':<11} GUI pump time on the loop per tick: worst "
