@@ -36,11 +36,11 @@ import asyncio
 import contextlib
 import dataclasses
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from mbotd_firmware import protocol as proto
 
 from mbotd import __version__
@@ -160,7 +160,9 @@ class ClockMap:
         self.reset()
 
     def reset(self) -> None:
-        self.samples: deque[tuple[int, int]] = deque(maxlen=self.window)
+        # The window as a ring of (Pico us, arrival ns): the refit reads it as arrays.
+        self._ring = np.zeros((self.window, 2), dtype=np.int64)
+        self._count = 0
         self.anchor: tuple[int, int] | None = None
         self.rate = 1000.0  # ns per Pico microsecond
         self.offset = 0.0  # ns, relative to the anchor
@@ -174,7 +176,8 @@ class ClockMap:
         if self.anchor is None:
             self.anchor = (pico_us, rx_ns)
             self.offset = 0.0
-        self.samples.append((pico_us, rx_ns))
+        self._ring[self._count % self.window] = (pico_us, rx_ns)
+        self._count += 1
         self._since_fit += 1
         if self._since_fit >= self.refit_every:
             self._fit()
@@ -183,22 +186,28 @@ class ClockMap:
             self.offset = min(self.offset, (rx_ns - r0) - self.rate * (pico_us - p0))
 
     def _fit(self) -> None:
+        """Refit rate and offset over the window, on the loop every ``refit_every`` packets.
+
+        Vectorized: the same arithmetic as one float operation per sample in Python (each
+        ``r - rate * p`` rounded alike, ``min`` and the first index of a minimum are exact),
+        so the stamps are bit for bit those of the plain loop, which held the event loop
+        0.5-0.8 ms per refit over a full window."""
         assert self.anchor is not None
         self._since_fit = 0
         p0, r0 = self.anchor
-        ps = [p - p0 for p, _ in self.samples]
-        rs = [r - r0 for _, r in self.samples]
+        a = self.samples_array()
+        ps = a[:, 0] - p0
+        rs = a[:, 1] - r0
         n = len(ps)
-        if n >= 20 and ps[-1] - ps[0] >= self.min_span_us:
+        if n >= 20 and int(ps[-1] - ps[0]) >= self.min_span_us:
             # Fit the slope through the lower envelope: the fastest packet of each tenth of
             # the window. Those carry almost no transport jitter, unlike the window as a whole.
             seg = n // 10
-            xs: list[float] = []
-            ys: list[float] = []
-            for k in range(0, n - seg + 1, seg):
-                j = min(range(k, k + seg), key=lambda i: rs[i] - self.rate * ps[i])
-                xs.append(ps[j])
-                ys.append(rs[j])
+            rows = (n - seg) // seg + 1
+            excess = rs[: rows * seg] - self.rate * ps[: rows * seg]
+            j = np.argmin(excess.reshape(rows, seg), axis=1) + np.arange(rows) * seg
+            xs: list[int] = ps[j].tolist()  # ints: their sums are exact, as in the plain loop
+            ys: list[int] = rs[j].tolist()
             mx = sum(xs) / len(xs)
             my = sum(ys) / len(ys)
             sxx = sum((x - mx) ** 2 for x in xs)
@@ -206,7 +215,20 @@ class ClockMap:
             if sxx > 0.0:
                 lo, hi = 1000.0 * (1.0 - self.max_drift), 1000.0 * (1.0 + self.max_drift)
                 self.rate = min(hi, max(lo, sxy / sxx))
-        self.offset = min(r - self.rate * p for p, r in zip(ps, rs, strict=True))
+        self.offset = float((rs - self.rate * ps).min())
+
+    @property
+    def samples(self) -> list[tuple[int, int]]:
+        """The window's (Pico us, arrival ns) samples, oldest first."""
+        return [(int(p), int(r)) for p, r in self.samples_array()]
+
+    def samples_array(self) -> np.ndarray:
+        """The window as an (n, 2) int64 array, oldest first."""
+        n = min(self._count, self.window)
+        if self._count <= self.window:
+            return self._ring[:n]
+        head = self._count % self.window
+        return np.concatenate((self._ring[head:], self._ring[:head]))
 
     def robot_ns(self, pico_us: int) -> int:
         """Robot time (ns) of a Pico stamp; before any sample, the stamp itself in ns."""

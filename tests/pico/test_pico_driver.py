@@ -51,6 +51,60 @@ def test_clock_map_before_any_sample_and_after_reset() -> None:
     assert cm.robot_ns(10) == 9_000_010_000
 
 
+class _PlainClockMap(ClockMap):
+    """The refit as one Python operation per sample (the driver's earlier code): the
+    reference the vectorized refit must match bit for bit."""
+
+    def _fit(self) -> None:
+        assert self.anchor is not None
+        self._since_fit = 0
+        p0, r0 = self.anchor
+        ps = [p - p0 for p, _ in self.samples]
+        rs = [r - r0 for _, r in self.samples]
+        n = len(ps)
+        if n >= 20 and ps[-1] - ps[0] >= self.min_span_us:
+            seg = n // 10
+            xs: list[float] = []
+            ys: list[float] = []
+            for k in range(0, n - seg + 1, seg):
+                j = min(range(k, k + seg), key=lambda i: rs[i] - self.rate * ps[i])
+                xs.append(ps[j])
+                ys.append(rs[j])
+            mx = sum(xs) / len(xs)
+            my = sum(ys) / len(ys)
+            sxx = sum((x - mx) ** 2 for x in xs)
+            sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True))
+            if sxx > 0.0:
+                lo, hi = 1000.0 * (1.0 - self.max_drift), 1000.0 * (1.0 + self.max_drift)
+                self.rate = min(hi, max(lo, sxy / sxx))
+        self.offset = min(r - self.rate * p for p, r in zip(ps, rs, strict=True))
+
+
+@pytest.mark.parametrize(("window", "seed", "drift"), [(500, 0, 250e-6), (37, 1, -900e-6),
+                                                       (123, 2, 5e-3), (2000, 3, 0.0)])
+def test_clock_map_refit_matches_the_plain_loop_bit_for_bit(window: int, seed: int,
+                                                            drift: float) -> None:
+    """Every stamp, rate and offset of the vectorized refit equals the per-sample loop's,
+    through the window filling, drift beyond the clamp, tied minima (a constant delay
+    stretch) and a reboot."""
+    rng = np.random.default_rng(seed)
+    fast, plain = ClockMap(window=window), _PlainClockMap(window=window)
+    boot_ns = 3_600_000_000_000 * (seed + 1)
+    pico_us = 11
+    for k in range(4000):
+        if k == 2500:  # the Pico rebooted: both start again
+            fast.reset()
+            plain.reset()
+            pico_us = 5
+        pico_us += 20_000 + int(rng.integers(-3, 4))
+        delay = 150_000 if 1000 <= k < 1400 else 150_000 + int(rng.exponential(2_000_000))
+        rx = boot_ns + round(pico_us * 1000 / (1 + drift)) + delay
+        fast.add(pico_us, rx)
+        plain.add(pico_us, rx)
+        assert fast.robot_ns(pico_us) == plain.robot_ns(pico_us), k
+        assert (fast.rate, fast.offset) == (plain.rate, plain.offset), k
+
+
 # -------------------------------------------------------------------------- fake boards
 
 
