@@ -255,6 +255,10 @@ def holders_summary(path: Path) -> dict[str, Any]:
         "gc_pauses": len(gcs),
         "gc_max_ms": round(max((g[1] for g in gcs), default=0.0), 3),
         "gc_over_1ms": sum(1 for g in gcs if g[1] > 1.0),
+        "gc_by_generation": {str(gen): {"n": len(v), "max_ms": round(max(v), 3),
+                                        "total_ms": round(sum(v), 2)}
+                             for gen in (0, 1, 2)
+                             if (v := [g[1] for g in gcs if g[0] == gen])},
     }
 
 
@@ -271,7 +275,8 @@ def print_holders(h: dict[str, Any], indent: str) -> None:
           f"{h['worst_window']['at_s']} s: {h['worst_window']['callbacks']}); without the "
           f"simulator's tasks: worst {h['robot_window_cpu_max_ms']} ms, p99 "
           f"{h['robot_window_cpu_p99_ms']} ms, {h['robot_windows_over_2ms']} over; GC pauses "
-          f"{h['gc_pauses']}, worst {h['gc_max_ms']} ms", flush=True)
+          f"{h['gc_pauses']}, worst {h['gc_max_ms']} ms, by generation "
+          f"{h['gc_by_generation']}", flush=True)
     print(f"{indent}{'callback':<34} {'n':>6} {'p50':>6} {'p99':>6} {'max':>6} {'>0.5':>5} "
           f"{'>1':>4}  worst per second (ms)")
     for name, v in list(h["callbacks"].items())[:12]:

@@ -352,8 +352,9 @@ class Runtime:
                 last_report = now
                 arr = np.asarray(lags)
                 lags.clear()
-                loop = LoopStatus(float(np.percentile(arr, 50)), float(np.percentile(arr, 99)),
-                                  float(arr.max()))
+                # One percentile call for both (each costs ~50 us of the loop's own time).
+                p50, p99 = np.percentile(arr, (50, 99)).tolist()
+                loop = LoopStatus(p50, p99, float(arr.max()))
                 self.bus.publish("status/loop", loop.frame(now, self.next_seq("status/loop"),
                                                            "ok", "event-loop lag"))
                 counts = BusStatus(self.bus.published_counts(), self.bus.drop_counts())
@@ -419,7 +420,10 @@ class Runtime:
             **self.header_extra,
         }
         try:
-            self.writer = RecordingWriter(path, header, on_error=self._recording_error)
+            # Live, the file writes run in the recorder's own thread: the loop never waits for
+            # the disk. Under virtual time they stay inline (a run is a pure function).
+            self.writer = RecordingWriter(path, header, on_error=self._recording_error,
+                                          background=not self.clock.virtual)
         except OSError as e:
             raise UserError(f"cannot write the recording {path}: {e.strerror or e}") from None
         self.result.recording = path

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import re
 import struct
+import threading
 import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -62,6 +64,88 @@ def encode_record(payload: bytes) -> bytes:
     return _HEAD.pack(MAGIC, len(payload), zlib.crc32(payload)) + payload
 
 
+def append_frame_record(buf: bytearray, t: int, topic: str, encoded: bytes,
+                        packer: msgpack.Packer | None = None) -> None:
+    """Append the record of a frame to ``buf``: the bytes of
+    ``encode_record(packb([t, topic, encoded]))`` without building them twice.
+
+    The payload's msgpack prefix (array header, ``t``, ``topic``, the ``bin`` header of the
+    encoded frame) is packed alone and the checksum runs on prefix then frame, so the frame's
+    bytes are copied once, into ``buf``, instead of three times (a 160 KB map: payload,
+    record, buffer), all of it on the event loop."""
+    pk = packer or msgpack.Packer(use_bin_type=True)
+    prefix = b"\x93" + pk.pack(t) + pk.pack(topic) + _bin_header(len(encoded))
+    crc = zlib.crc32(encoded, zlib.crc32(prefix))
+    buf += _HEAD.pack(MAGIC, len(prefix) + len(encoded), crc)
+    buf += prefix
+    buf += encoded
+
+
+def _bin_header(n: int) -> bytes:
+    """msgpack's ``bin`` header for ``n`` bytes (the smallest form, as ``packb`` writes it)."""
+    if n < 1 << 8:
+        return b"\xc4" + n.to_bytes(1, "big")
+    if n < 1 << 16:
+        return b"\xc5" + n.to_bytes(2, "big")
+    return b"\xc6" + n.to_bytes(4, "big")
+
+
+MAX_PENDING_BYTES = 64 << 20
+"""The background writer's backlog limit: past it (a disk stalled for minutes) a flush's
+frames are dropped and counted as lost, as for a failing write, rather than held in memory."""
+
+
+class _BackgroundWrites:
+    """The recording's file writes in their own thread, in order: the event loop hands each
+    flush's bytes over and goes on (a write of a few hundred KB held it 0.2-1.2 ms, more on
+    an SD card that stalls). Outcomes (frames lost, errors) come back to the loop's next
+    :meth:`RecordingWriter.flush` and are accounted there, as for a synchronous write."""
+
+    def __init__(self, write: Callable[[bytearray, OSError | None], None], name: str) -> None:
+        self._write = write
+        self._jobs: queue.SimpleQueue[
+            tuple[bytearray, int, OSError | None] | threading.Event | None] = queue.SimpleQueue()
+        self.outcomes: queue.SimpleQueue[tuple[int, OSError | None]] = queue.SimpleQueue()
+        self.pending_bytes = 0
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, data: bytearray, frames: int, injected: OSError | None) -> None:
+        with self._lock:
+            self.pending_bytes += len(data)
+        self._jobs.put((data, frames, injected))
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            if isinstance(job, threading.Event):
+                job.set()
+                continue
+            data, frames, injected = job
+            try:
+                self._write(data, injected)
+            except OSError as e:
+                self.outcomes.put((frames, e))
+            else:
+                self.outcomes.put((frames, None))
+            with self._lock:
+                self.pending_bytes -= len(data)
+
+    def wait(self) -> None:
+        """Until everything submitted so far is written."""
+        done = threading.Event()
+        self._jobs.put(done)
+        done.wait()
+
+    def stop(self) -> None:
+        """Write out everything submitted, then end the thread."""
+        self._jobs.put(None)
+        self._thread.join()
+
+
 class RecordingWriter:
     """Appends records; the caller flushes at least once a second and closes with fsync.
 
@@ -73,7 +157,8 @@ class RecordingWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], header: dict[str, Any],
-                 on_error: Callable[[str], None] | None = None) -> None:
+                 on_error: Callable[[str], None] | None = None,
+                 background: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f: BinaryIO = open(self.path, "xb")  # never overwrite a recording
@@ -85,10 +170,16 @@ class RecordingWriter:
         self.failing = False
         self.on_error = on_error
         self._injected: OSError | None = None
+        self._torn = False  # the writing side's own view of a failing stretch
         self.closed = False
+        self._packer = msgpack.Packer(use_bin_type=True)
         head = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **header}
         self._f.write(encode_record(msgpack.packb(head, use_bin_type=True)))
         self._f.flush()
+        self._writes = (_BackgroundWrites(self._write_out, "mbotd-recorder") if background
+                        else None)
+        """With ``background``, flushes are written in a thread of their own (live runs: the
+        loop never waits for the disk); without, in the caller's (tests, virtual time)."""
 
     def inject_error(self, error: OSError | None) -> None:
         """Fault hook: make every write fail with ``error`` (None: writes work again).
@@ -100,8 +191,7 @@ class RecordingWriter:
     def write(self, t: int, topic: str, f: m.Frame) -> None:
         if self.closed:
             return
-        payload = msgpack.packb([t, topic, m.encode(f)], use_bin_type=True)
-        self._buf += encode_record(payload)
+        append_frame_record(self._buf, t, topic, m.encode(f), self._packer)
         self.frames += 1
         self._buf_frames += 1
         if len(self._buf) >= 1 << 20:
@@ -111,23 +201,67 @@ class RecordingWriter:
         """Bus tap: record every published frame, synchronously (nothing can be dropped)."""
         self.write(f.t, topic, f)
 
-    def _write_out(self, data: bytes | bytearray) -> None:
-        err = self._injected
+    def _write_out(self, data: bytes | bytearray, err: OSError | None) -> None:
+        """Write and flush ``data``; ``err``: the injected fault in force when it was flushed."""
         if err is not None:
-            if not self.failing:
+            if not self._torn:  # only the first failing write tears a record
+                self._torn = True
                 self._f.write(data[: len(data) // 2])
                 self._f.flush()
             raise err
+        self._torn = False
         self._f.write(data)
         self._f.flush()
 
     def flush(self) -> None:
-        if not self._buf or self.closed:
+        if self.closed:
+            return
+        writes = self._writes
+        if writes is not None:
+            self._take_outcomes()
+            if not self._buf:
+                return
+            data, frames = self._buf, self._buf_frames
+            self._buf, self._buf_frames = bytearray(), 0  # handed over whole: no copy
+            if writes.pending_bytes > MAX_PENDING_BYTES:
+                self._outcome(frames, OSError(f"the disk is {writes.pending_bytes >> 20} MB "
+                                              "behind"))
+            else:
+                writes.submit(data, frames, self._injected)
+            return
+        if not self._buf:
             return
         try:
-            self._write_out(self._buf)
+            self._write_out(self._buf, self._injected)
         except OSError as e:
-            self.lost_frames += self._buf_frames
+            self._outcome(self._buf_frames, e)
+        else:
+            self._outcome(self._buf_frames, None)
+        self._buf.clear()
+        self._buf_frames = 0
+
+    def sync(self) -> None:
+        """Flush and wait until the flushed bytes are written, their outcome accounted (with
+        background writes; otherwise the flush itself is that)."""
+        self.flush()
+        if self._writes is not None:
+            self._writes.wait()
+            self._take_outcomes()
+
+    def _take_outcomes(self) -> None:
+        """Account the background writes done since the last look (on the caller's thread)."""
+        assert self._writes is not None
+        while True:
+            try:
+                frames, err = self._writes.outcomes.get_nowait()
+            except queue.Empty:
+                return
+            self._outcome(frames, err)
+
+    def _outcome(self, frames: int, e: OSError | None) -> None:
+        """One flush's result: lost frames and the start or end of a failing stretch."""
+        if e is not None:
+            self.lost_frames += frames
             if not self.failing:
                 self.failing = True
                 msg = (f"recording {self.path}: write failed ({e.strerror or e}); frames are "
@@ -135,20 +269,20 @@ class RecordingWriter:
                 self.errors.append(msg)
                 if self.on_error is not None:
                     self.on_error(msg)
-        else:
-            if self.failing:
-                self.failing = False
-                msg = f"recording {self.path}: writing again ({self.lost_frames} frames lost)"
-                self.errors.append(msg)
-                if self.on_error is not None:
-                    self.on_error(msg)
-        self._buf.clear()
-        self._buf_frames = 0
+        elif self.failing:
+            self.failing = False
+            msg = f"recording {self.path}: writing again ({self.lost_frames} frames lost)"
+            self.errors.append(msg)
+            if self.on_error is not None:
+                self.on_error(msg)
 
     def close(self) -> None:
         if self.closed:
             return
         self.flush()
+        if self._writes is not None:
+            self._writes.stop()
+            self._take_outcomes()
         try:
             os.fsync(self._f.fileno())
         except OSError as e:

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 
 from mbotd import messages as m
@@ -19,6 +20,7 @@ from mbotd.io.recording import (
     RecordingError,
     RecordingReader,
     RecordingWriter,
+    append_frame_record,
     encode_record,
     enforce_quota,
     recording_path,
@@ -172,3 +174,56 @@ def test_recording_path_is_dated_and_unique(tmp_path: Path) -> None:
     a.write_bytes(b"")
     b = recording_path(tmp_path, "event 2", 0.0)
     assert b != a and b.name.endswith("-event-2-1.msgpack")
+
+
+@pytest.mark.parametrize("size", [0, 1, 255, 256, 65535, 65536, 300_000])
+@pytest.mark.parametrize("t", [0, 127, 128, 1 << 31, (1 << 62) + 5, -1, -(1 << 40)])
+def test_frame_records_are_the_bytes_of_the_plain_encoding(size: int, t: int) -> None:
+    """The writer's record of a frame (its prefix packed alone, no payload copy) is byte for
+    byte ``encode_record(packb([t, topic, encoded]))``, for every msgpack int and bin size."""
+    encoded = bytes(range(256)) * (size // 256) + bytes(size % 256)
+    for topic in ("odom", "slam/map", "s" * 40, "é/ü"):
+        buf = bytearray(b"before")
+        append_frame_record(buf, t, topic, encoded)
+        plain = encode_record(msgpack.packb([t, topic, encoded], use_bin_type=True))
+        assert bytes(buf) == b"before" + plain
+
+
+def _frames() -> list[tuple[str, m.Frame]]:
+    rng = np.random.default_rng(5)
+    out: list[tuple[str, m.Frame]] = []
+    for i in range(400):
+        out.append(("odom", odom(i)))
+        if i % 50 == 0:  # maps of 160 KB, as event 2 publishes them
+            lo = rng.integers(-100, 100, (400, 400)).astype(np.int8)
+            out.append(("slam/map", m.GridMap(odom(i).t, i, lo, -10.0, -10.0, 0.05, i)))
+    return out
+
+
+def test_background_writes_make_the_same_file(tmp_path: Path) -> None:
+    """With the writes in the recorder's thread (live runs) the file is byte for byte the
+    synchronous writer's, whatever the flush pattern (and the 1 MB auto-flush) did."""
+    files = []
+    for background in (False, True):
+        p = tmp_path / f"{background}.msgpack"
+        w = RecordingWriter(p, {"command": "test", "seed": 2}, background=background)
+        for k, (topic, f) in enumerate(_frames()):
+            w.write(f.t, topic, f)
+            if k % 37 == 0:
+                w.flush()
+        w.close()
+        assert w.lost_frames == 0 and w.errors == []
+        files.append(p.read_bytes())
+    assert files[0] == files[1]
+    frames = [f for _, f in RecordingReader.open(tmp_path / "True.msgpack").frames()]
+    assert frames == [f for _, f in _frames()]
+
+
+def test_background_sync_makes_the_flushed_frames_readable(tmp_path: Path) -> None:
+    p = tmp_path / "a.msgpack"
+    w = RecordingWriter(p, {}, background=True)
+    for i in range(10):
+        w.write(odom(i).t, "odom", odom(i))
+    w.sync()
+    assert [f.seq for _, f in RecordingReader.open(p).frames()] == list(range(10))
+    w.close()

@@ -144,20 +144,24 @@ def test_damaged_header_still_yields_every_valid_record(tmp_path: Path) -> None:
         RecordingReader.open(junk)
 
 
-def test_full_disk_keeps_everything_flushed_before_and_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("background", [False, True])
+def test_full_disk_keeps_everything_flushed_before_and_resumes(tmp_path: Path,
+                                                               background: bool) -> None:
+    """The same with the writes in the recorder's thread (live runs): a fault applies to the
+    flushes after it, its losses are counted by the next flush and the close."""
     errors: list[str] = []
     p = tmp_path / "r.msgpack"
-    w = RecordingWriter(p, {}, on_error=errors.append)
+    w = RecordingWriter(p, {}, on_error=errors.append, background=background)
     for i in range(100):
         w.write(odom(i).t, "odom", odom(i))
     w.flush()
     w.inject_error(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
     for i in range(100, 150):
         w.write(odom(i).t, "odom", odom(i))
-    w.flush()  # fails: half the buffer reaches the disk, torn
+    w.flush()  # fails: half the buffer reaches the disk, torn (in the thread: meanwhile)
     for i in range(150, 160):
         w.write(odom(i).t, "odom", odom(i))
-    w.flush()  # still failing
+    w.sync()  # still failing
     assert w.lost_frames == 60 and len(errors) == 1
     assert "No space left on device" in errors[0] and "flushed before is kept" in errors[0]
     w.inject_error(None)
