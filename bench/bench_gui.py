@@ -88,6 +88,10 @@ last = [0.0]
 samples = []  # (monotonic start, callback name, on-loop CPU ms) of every callback
 gcs = []
 _run = events.Handle._run
+if os.environ.get("MBOTD_BENCH_GC"):  # an experiment: other collector thresholds
+    gc.set_threshold(*map(int, os.environ["MBOTD_BENCH_GC"].split(",")))
+# GC pauses in CPU time of the collecting thread (as the callbacks): a loaded machine's
+# preemption is not the collector's.
 
 def _name(cb):
     owner = getattr(cb, "__self__", None)
@@ -111,6 +115,10 @@ if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
     warm_kernels()
     gc.collect()
     gc.freeze()
+    from mbotd.config import RunParams
+    _g = gc.get_threshold()
+    _every = RunParams().gc_gen1_every
+    gc.set_threshold(_g[0], _every, max(1, round(_g[1] * _g[2] / _every)))
     from mbotd import clock as _clock
 
     def _timed(fn):
@@ -134,38 +142,62 @@ if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
         return _rie(self, executor, _timed(func), *args)
     _clock.VirtualEventLoop.run_in_executor = run_in_executor
 
+running = [""]  # the callback running (named when it ends: a GC inside names the previous one)
+
 def run(self):
     now = cur[0] = self._loop.time()  # virtual seconds under the virtual clock
     c0 = time.thread_time()
     o0 = offloop[0]
     _run(self)
+    name = running[0] = _name(self._callback)
     cpu = (time.thread_time() - c0 - (offloop[0] - o0)) * 1e3
-    name = _name(self._callback)
     if name == "task monitor":
         start[0] = start[0] or now
         last[0] = now
-    samples.append((now, name, cpu))
+    samples.append((now, name, cpu, iteration[0]))
 events.Handle._run = run
+iteration = [0]  # loop iterations: a timer due during one waits for all of its callbacks
+
+def _counting(run_once):
+    def inner(self):
+        iteration[0] += 1
+        return run_once(self)
+    return inner
+asyncio.BaseEventLoop._run_once = _counting(asyncio.BaseEventLoop._run_once)
+from mbotd import clock as _clk
+_clk.VirtualEventLoop._run_once = _counting(_clk.VirtualEventLoop._run_once)
 _t = [0.0]
+
+other_gcs = []  # collections in other threads: they hold the GIL, so the loop waits too
+_ot = {}
 
 def on_gc(phase, info):
     if threading.get_ident() != MAIN:
+        me = threading.get_ident()
+        if phase == "start":
+            _ot[me] = time.thread_time()
+        elif start[0] is not None and cur[0] - start[0] > 1.0:
+            other_gcs.append((cur[0], info["generation"],
+                              (time.thread_time() - _ot.get(me, 0.0)) * 1e3,
+                              threading.current_thread().name))
         return
     if phase == "start":
-        _t[0] = time.perf_counter()
+        _t[0] = time.thread_time()
     elif start[0] is not None and cur[0] - start[0] > 1.0:
-        gcs.append((cur[0], info["generation"], (time.perf_counter() - _t[0]) * 1e3))
+        gcs.append((cur[0], info["generation"], (time.thread_time() - _t[0]) * 1e3,
+                    running[0]))
 gc.callbacks.append(on_gc)
 
 def dump():
     # After the first second and up to the monitor's last tick: the run's start-up and
     # shutdown are not part of it. Times relative to the monitor's first tick.
     t0 = start[0] or 0.0
-    keep = [(round(t - t0, 6), n, round(c, 4)) for t, n, c in samples
+    keep = [(round(t - t0, 6), n, round(c, 4), i) for t, n, c, i in samples
             if start[0] is not None and t - t0 > 1.0 and t <= last[0]]
     gcs[:] = [g[1:] for g in gcs if g[0] <= last[0]]
+    other = [g[1:] for g in other_gcs if g[0] <= last[0]]
     with open(OUT, "w") as f:
-        json.dump({"samples": keep, "gc": gcs, "span_s": last[0] - t0}, f)
+        json.dump({"samples": keep, "gc": gcs, "other_gc": other, "span_s": last[0] - t0}, f)
 import atexit
 atexit.register(dump)
 from mbotd.cli import main
@@ -204,7 +236,12 @@ def holders_summary(path: Path) -> dict[str, Any]:
     windows: dict[int, float] = {}
     robot: dict[int, float] = {}
     contents: dict[int, list[tuple[str, float]]] = {}
-    for t, name, cpu in samples:
+    batches: dict[int, float] = {}
+    batch_names: dict[int, list[tuple[str, float]]] = {}
+    for t, name, cpu, it in samples:
+        batches[it] = batches.get(it, 0.0) + cpu
+        if cpu >= 0.05:
+            batch_names.setdefault(it, []).append((name, round(cpu, 3)))
         by.setdefault(name, []).append((t, cpu))
         w = int(t / WINDOW_S)
         windows[w] = windows.get(w, 0.0) + cpu
@@ -233,7 +270,18 @@ def holders_summary(path: Path) -> dict[str, Any]:
     rsum[:len(robot)] = list(robot.values())
     worst_w = max(windows, key=lambda k: windows[k]) if windows else None
     worst_cb = max(per.items(), key=lambda kv: kv[1]["max_ms"]) if per else ("", {"max_ms": 0})
+    bsum = np.asarray(list(batches.values())) if batches else np.zeros(1)
+    worst_b = max(batches, key=lambda k: batches[k]) if batches else None
     return {
+        # One loop iteration's callbacks, summed: a timer that falls due while they run waits
+        # for all of them (the lag monitor's worst ticks are such collisions).
+        "iteration_cpu_max_ms": round(float(bsum.max()), 3),
+        "iteration_cpu_p99_ms": round(float(np.percentile(bsum, 99)), 3),
+        "iterations_over_1ms": int((bsum > CALLBACK_BUDGET_MS).sum()),
+        "iterations_over_2ms": int((bsum > WINDOW_BUDGET_MS).sum()),
+        "iterations": len(batches),
+        "worst_iteration": sorted(batch_names.get(worst_b, []), key=lambda x: -x[1])[:8]
+        if worst_b is not None else [],
         "callback_cpu_max_ms": round(float(worst_cb[1]["max_ms"]), 3),
         "callback_cpu_max_by": worst_cb[0],
         "callbacks_over_1ms": sum(v["over_1ms"] for v in per.values()),
@@ -255,6 +303,11 @@ def holders_summary(path: Path) -> dict[str, Any]:
         "gc_pauses": len(gcs),
         "gc_max_ms": round(max((g[1] for g in gcs), default=0.0), 3),
         "gc_over_1ms": sum(1 for g in gcs if g[1] > 1.0),
+        "gc_worst": sorted(gcs, key=lambda g: -g[1])[:3],
+        "gc_other_threads": len(d.get("other_gc", [])),
+        "gc_other_threads_max_ms": round(max((g[1] for g in d.get("other_gc", [])),
+                                             default=0.0), 3),
+        "gc_other_worst": sorted(d.get("other_gc", []), key=lambda g: -g[1])[:3],
         "gc_by_generation": {str(gen): {"n": len(v), "max_ms": round(max(v), 3),
                                         "total_ms": round(sum(v), 2)}
                              for gen in (0, 1, 2)
@@ -276,7 +329,12 @@ def print_holders(h: dict[str, Any], indent: str) -> None:
           f"simulator's tasks: worst {h['robot_window_cpu_max_ms']} ms, p99 "
           f"{h['robot_window_cpu_p99_ms']} ms, {h['robot_windows_over_2ms']} over; GC pauses "
           f"{h['gc_pauses']}, worst {h['gc_max_ms']} ms, by generation "
-          f"{h['gc_by_generation']}", flush=True)
+          f"{h['gc_by_generation']}, worst {h['gc_worst']}; in other threads (they hold the "
+          f"GIL) {h['gc_other_threads']}, worst {h['gc_other_worst']}", flush=True)
+    print(f"{indent}one loop iteration's callbacks together: worst {h['iteration_cpu_max_ms']} "
+          f"ms, p99 {h['iteration_cpu_p99_ms']} ms, {h['iterations_over_1ms']} over 1 ms and "
+          f"{h['iterations_over_2ms']} over 2 ms of {h['iterations']} (worst: "
+          f"{h['worst_iteration']})", flush=True)
     print(f"{indent}{'callback':<34} {'n':>6} {'p50':>6} {'p99':>6} {'max':>6} {'>0.5':>5} "
           f"{'>1':>4}  worst per second (ms)")
     for name, v in list(h["callbacks"].items())[:12]:
@@ -285,9 +343,10 @@ def print_holders(h: dict[str, Any], indent: str) -> None:
               f"{' '.join(f'{x:.2f}' for x in v['max_per_second_ms'])}", flush=True)
 
 
-UNTUNED = ["run.switch_interval_ms=5", "run.warm_kernels=false", "run.gc_freeze=false"]
+UNTUNED = ["run.switch_interval_ms=5", "run.warm_kernels=false", "run.gc_freeze=false",
+           "run.gc_gen1_every=10"]
 """The runtime's loop settings off (Python's 5 ms switch interval, kernels loaded on first
-use, no ``gc.freeze``): the ``no-gui-untuned`` baseline."""
+use, no ``gc.freeze``, Python's collector thresholds): the ``no-gui-untuned`` baseline."""
 
 
 EMPTY_LOOP = r"""

@@ -83,6 +83,13 @@ class RunParams:
         metadata={"help": "live runs: collect and gc.freeze() what start-up allocated, so the "
                   "run's full collections do not walk it (they took 100-200 ms)"},
     )
+    gc_gen1_every: int = field(
+        default=3,
+        metadata={"help": "live runs: a generation-1 collection every this many generation-0 "
+                  "ones (Python's default 10; full collections keep their cadence): smaller, "
+                  "more frequent pauses (1.6 ms at 10, 0.5 ms at 3 in event 2)",
+                  "range": (1, 100)},
+    )
 
 
 @dataclass(frozen=True, slots=True)

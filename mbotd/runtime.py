@@ -263,7 +263,8 @@ class Runtime:
         cached Numba kernel (:mod:`mbotd.warmup`, ``run.warm_kernels``), so no first call
         loads one during the run; collect and ``gc.freeze()`` what start-up allocated
         (modules, Numba's state, config), so later full collections no longer walk it (they
-        took 55-185 ms, ``run.gc_freeze``); and shorten the interpreter's switch interval from
+        took 55-185 ms, ``run.gc_freeze``); collect generation 1 more often in smaller steps
+        (``run.gc_gen1_every``); and shorten the interpreter's switch interval from
         5 ms to ``run.switch_interval_ms``, the longest the loop waits for the GIL while an
         executor thread runs Python between kernels.
         """
@@ -277,9 +278,17 @@ class Runtime:
             gc.freeze()
         old_interval = sys.getswitchinterval()
         sys.setswitchinterval(float(rp.switch_interval_ms) / 1e3)
+        # Generation-1 collections (objects that outlived a generation-0 one: pose histories,
+        # queued frames) every run.gc_gen1_every instead of every 10th: each walks fewer
+        # objects. The full ones stay as frequent (threshold2 scaled to match).
+        old_threshold = gc.get_threshold()
+        t0, t1, t2 = old_threshold
+        every = int(rp.gc_gen1_every)
+        gc.set_threshold(t0, every, max(1, round(t1 * t2 / every)))
 
         def restore() -> None:
             sys.setswitchinterval(old_interval)
+            gc.set_threshold(*old_threshold)
             gc.unfreeze()
 
         return restore

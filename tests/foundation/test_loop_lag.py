@@ -90,15 +90,17 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
         tmp_path: Path) -> None:
     """Tasks (and so the systemd READY, sent by one) start only after the warm-up; the
     interpreter's settings are restored when the run ends."""
-    cfg = load_config(None, [f"recording.directory='{tmp_path}'", "run.switch_interval_ms=0.25"],
-                      env={})
+    cfg = load_config(None, [f"recording.directory='{tmp_path}'", "run.switch_interval_ms=0.25",
+                             "run.gc_gen1_every=4"], env={})
     seen: dict[str, object] = {}
     before = sys.getswitchinterval()
+    threshold = gc.get_threshold()
 
     async def main(ctx: TaskContext) -> None:
         seen["warmup"] = ctx.runtime.warmup
         seen["interval"] = sys.getswitchinterval()
         seen["frozen"] = gc.get_freeze_count()
+        seen["threshold"] = gc.get_threshold()
 
     rt = Runtime(cfg, [TaskSpec("main", main, TaskPolicy.MAIN)], handle_signals=False)
     res = run_live(rt.run())
@@ -114,8 +116,12 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
     assert rep is not None and rep.kernels >= 40 and rep.failed == []  # type: ignore[attr-defined]
     assert seen["interval"] == 0.00025
     assert isinstance(seen["frozen"], int) and seen["frozen"] > 1000
+    # Generation 1 every 4th generation-0 collection, full ones as often as before (10 x 10).
+    t0, t1, t2 = threshold
+    assert seen["threshold"] == (t0, 4, round(t1 * t2 / 4))
     assert sys.getswitchinterval() == before
     assert gc.get_freeze_count() == 0
+    assert gc.get_threshold() == threshold
 
 
 def test_virtual_run_leaves_the_interpreter_alone(tmp_path: Path) -> None:
@@ -128,10 +134,12 @@ def test_virtual_run_leaves_the_interpreter_alone(tmp_path: Path) -> None:
     async def main(ctx: TaskContext) -> None:
         seen["warmup"] = ctx.runtime.warmup
         seen["interval"] = sys.getswitchinterval()
+        seen["threshold"] = gc.get_threshold()
 
     rt = Runtime(cfg, [TaskSpec("main", main, TaskPolicy.MAIN)], record=False, handle_signals=False)
     run_virtual(rt.run())
-    assert seen == {"warmup": None, "interval": sys.getswitchinterval()}
+    assert seen == {"warmup": None, "interval": sys.getswitchinterval(),
+                    "threshold": gc.get_threshold()}
 
 
 def test_precise_selector_waits_at_least_the_timeout_and_reports_ready_files() -> None:
