@@ -100,7 +100,10 @@ def _default(obj: Any) -> Any:
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
         dt = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
         arr = arr.astype(dt, copy=False)
-        payload = msgpack.packb([dt.str, list(arr.shape), arr.tobytes()], use_bin_type=True)
+        # The array's own buffer (no tobytes() copy: 160 KB per map, on the loop); msgpack
+        # packs it as the same bin bytes.
+        raw = memoryview(arr).cast("B") if arr.ndim and arr.size else arr.tobytes()
+        payload = msgpack.packb([dt.str, list(arr.shape), raw], use_bin_type=True)
         return msgpack.ExtType(_EXT_NDARRAY, payload)
     if isinstance(obj, np.generic):
         return obj.item()

@@ -64,21 +64,44 @@ def encode_record(payload: bytes) -> bytes:
     return _HEAD.pack(MAGIC, len(payload), zlib.crc32(payload)) + payload
 
 
+def frame_prefix(t: int, topic: str, size: int, packer: msgpack.Packer | None = None) -> bytes:
+    """The msgpack bytes that precede an encoded frame of ``size`` bytes in its record's
+    payload ``packb([t, topic, encoded])``: the array header, ``t``, ``topic`` and the
+    ``bin`` header."""
+    pk = packer or msgpack.Packer(use_bin_type=True)
+    head: bytes = pk.pack(t) + pk.pack(topic)
+    return b"\x93" + head + _bin_header(size)
+
+
+def append_record(buf: bytearray, prefix: bytes, encoded: bytes) -> None:
+    """Append the record whose payload is ``prefix + encoded`` to ``buf`` (the checksum runs
+    on prefix then frame: the payload is never built on its own)."""
+    crc = zlib.crc32(encoded, zlib.crc32(prefix))
+    buf += _HEAD.pack(MAGIC, len(prefix) + len(encoded), crc)
+    buf += prefix
+    buf += encoded
+
+
 def append_frame_record(buf: bytearray, t: int, topic: str, encoded: bytes,
                         packer: msgpack.Packer | None = None) -> None:
     """Append the record of a frame to ``buf``: the bytes of
     ``encode_record(packb([t, topic, encoded]))`` without building them twice.
 
-    The payload's msgpack prefix (array header, ``t``, ``topic``, the ``bin`` header of the
-    encoded frame) is packed alone and the checksum runs on prefix then frame, so the frame's
-    bytes are copied once, into ``buf``, instead of three times (a 160 KB map: payload,
-    record, buffer), all of it on the event loop."""
-    pk = packer or msgpack.Packer(use_bin_type=True)
-    prefix = b"\x93" + pk.pack(t) + pk.pack(topic) + _bin_header(len(encoded))
-    crc = zlib.crc32(encoded, zlib.crc32(prefix))
-    buf += _HEAD.pack(MAGIC, len(prefix) + len(encoded), crc)
-    buf += prefix
-    buf += encoded
+    The frame's bytes are copied once, into ``buf``, instead of three times (a 160 KB map:
+    payload, record, buffer)."""
+    append_record(buf, frame_prefix(t, topic, len(encoded), packer), encoded)
+
+
+Pieces = list[tuple[bytes, bytes]]
+"""Records not yet framed: (payload prefix, encoded frame) in order."""
+
+
+def frame_records(pieces: Pieces) -> bytearray:
+    """The records of ``pieces``, framed (checksums, headers) in one buffer."""
+    out = bytearray()
+    for prefix, encoded in pieces:
+        append_record(out, prefix, encoded)
+    return out
 
 
 def _bin_header(n: int) -> bytes:
@@ -96,25 +119,27 @@ frames are dropped and counted as lost, as for a failing write, rather than held
 
 
 class _BackgroundWrites:
-    """The recording's file writes in their own thread, in order: the event loop hands each
-    flush's bytes over and goes on (a write of a few hundred KB held it 0.2-1.2 ms, more on
-    an SD card that stalls). Outcomes (frames lost, errors) come back to the loop's next
-    :meth:`RecordingWriter.flush` and are accounted there, as for a synchronous write."""
+    """The recording's framing (checksums) and file writes in their own thread, in order:
+    the event loop hands each flush's encoded frames over and goes on (a write of a few
+    hundred KB held it 0.2-1.2 ms, more on an SD card that stalls; a map's checksum 0.05 ms).
+    Outcomes (frames lost, errors) come back to the loop's next :meth:`RecordingWriter.flush`
+    and are accounted there, as for a synchronous write."""
 
     def __init__(self, write: Callable[[bytearray, OSError | None], None], name: str) -> None:
         self._write = write
         self._jobs: queue.SimpleQueue[
-            tuple[bytearray, int, OSError | None] | threading.Event | None] = queue.SimpleQueue()
+            tuple[Pieces, int, int, OSError | None] | threading.Event | None] = \
+            queue.SimpleQueue()
         self.outcomes: queue.SimpleQueue[tuple[int, OSError | None]] = queue.SimpleQueue()
         self.pending_bytes = 0
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, data: bytearray, frames: int, injected: OSError | None) -> None:
+    def submit(self, pieces: Pieces, size: int, frames: int, injected: OSError | None) -> None:
         with self._lock:
-            self.pending_bytes += len(data)
-        self._jobs.put((data, frames, injected))
+            self.pending_bytes += size
+        self._jobs.put((pieces, size, frames, injected))
 
     def _run(self) -> None:
         while True:
@@ -124,15 +149,15 @@ class _BackgroundWrites:
             if isinstance(job, threading.Event):
                 job.set()
                 continue
-            data, frames, injected = job
+            pieces, size, frames, injected = job
             try:
-                self._write(data, injected)
+                self._write(frame_records(pieces), injected)
             except OSError as e:
                 self.outcomes.put((frames, e))
             else:
                 self.outcomes.put((frames, None))
             with self._lock:
-                self.pending_bytes -= len(data)
+                self.pending_bytes -= size
 
     def wait(self) -> None:
         """Until everything submitted so far is written."""
@@ -164,6 +189,8 @@ class RecordingWriter:
         self._f: BinaryIO = open(self.path, "xb")  # never overwrite a recording
         self._buf = bytearray()
         self._buf_frames = 0
+        self._pieces: Pieces = []  # with background writes: the records not yet framed
+        self._pieces_bytes = 0
         self.frames = 0
         self.lost_frames = 0
         self.errors: list[str] = []
@@ -191,9 +218,17 @@ class RecordingWriter:
     def write(self, t: int, topic: str, f: m.Frame) -> None:
         if self.closed:
             return
-        append_frame_record(self._buf, t, topic, m.encode(f), self._packer)
+        encoded = m.encode(f)
+        prefix = frame_prefix(t, topic, len(encoded), self._packer)
         self.frames += 1
         self._buf_frames += 1
+        if self._writes is not None:  # framed in the writer's thread
+            self._pieces.append((prefix, encoded))
+            self._pieces_bytes += len(prefix) + len(encoded) + _HEAD.size
+            if self._pieces_bytes >= 1 << 20:
+                self.flush()
+            return
+        append_record(self._buf, prefix, encoded)
         if len(self._buf) >= 1 << 20:
             self.flush()
 
@@ -219,15 +254,15 @@ class RecordingWriter:
         writes = self._writes
         if writes is not None:
             self._take_outcomes()
-            if not self._buf:
+            if not self._pieces:
                 return
-            data, frames = self._buf, self._buf_frames
-            self._buf, self._buf_frames = bytearray(), 0  # handed over whole: no copy
+            pieces, size, frames = self._pieces, self._pieces_bytes, self._buf_frames
+            self._pieces, self._pieces_bytes, self._buf_frames = [], 0, 0  # handed over
             if writes.pending_bytes > MAX_PENDING_BYTES:
                 self._outcome(frames, OSError(f"the disk is {writes.pending_bytes >> 20} MB "
                                               "behind"))
             else:
-                writes.submit(data, frames, self._injected)
+                writes.submit(pieces, size, frames, self._injected)
             return
         if not self._buf:
             return

@@ -105,3 +105,23 @@ def test_frames_are_frozen_and_slotted() -> None:
         f.v = 1.0  # type: ignore[misc]
     assert not hasattr(f, "__dict__")
     assert f.replace(v=0.5).v == 0.5
+
+
+@pytest.mark.parametrize("arr", [
+    np.arange(-5, 5, dtype=np.int8).reshape(2, 5), np.zeros((400, 400), dtype=np.int8),
+    np.linspace(0, 1, 7), np.array(2.5), np.zeros(0, dtype=np.float32),
+    np.zeros((0, 3), dtype=np.int8),
+    np.arange(12, dtype=">i8").reshape(3, 4), np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+    np.array([True, False]), np.arange(10, dtype=np.uint16)[::3]])
+def test_arrays_encode_as_their_bytes_did(arr: np.ndarray) -> None:
+    """The codec packs an array's own buffer (no ``tobytes`` copy) into the same bytes as the
+    copy gave: recordings and frame equality are unchanged."""
+    f = m.GridMap(1, 2, arr, 0.0, 0.0, 0.05, 3) if arr.dtype == np.int8 and arr.ndim == 2 \
+        else m.Particles(1, 2, arr, arr, arr, arr)
+    c = arr if arr.flags.c_contiguous else arr.copy(order="C")
+    dt = c.dtype.newbyteorder("<") if c.dtype.byteorder == ">" else c.dtype
+    c = c.astype(dt, copy=False)
+    ext = msgpack.ExtType(1, msgpack.packb([dt.str, list(c.shape), c.tobytes()],
+                                           use_bin_type=True))
+    values = [ext if isinstance(v, np.ndarray) else v for v in m.encode_payload(f)]
+    assert m.encode(f) == msgpack.packb([f.TAG, values], use_bin_type=True)
