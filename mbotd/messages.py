@@ -102,7 +102,7 @@ def _default(obj: Any) -> Any:
         arr = arr.astype(dt, copy=False)
         # The array's own buffer (no tobytes() copy: 160 KB per map, on the loop); msgpack
         # packs it as the same bin bytes.
-        raw = memoryview(arr).cast("B") if arr.ndim and arr.size else arr.tobytes()
+        raw = arr.data.cast("B") if arr.ndim and arr.size else arr.tobytes()
         payload = msgpack.packb([dt.str, list(arr.shape), raw], use_bin_type=True)
         return msgpack.ExtType(_EXT_NDARRAY, payload)
     if isinstance(obj, np.generic):
