@@ -117,8 +117,9 @@ if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
     gc.freeze()
     from mbotd.config import RunParams
     _g = gc.get_threshold()
-    _every = RunParams().gc_gen1_every
-    gc.set_threshold(_g[0], _every, max(1, round(_g[1] * _g[2] / _every)))
+    _every = getattr(RunParams(), "gc_gen1_every", None)  # None: a version before the setting
+    if _every is not None:
+        gc.set_threshold(_g[0], _every, max(1, round(_g[1] * _g[2] / _every)))
     from mbotd import clock as _clock
 
     def _timed(fn):
