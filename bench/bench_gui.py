@@ -113,6 +113,9 @@ if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
     import functools
     from mbotd.warmup import warm_kernels
     warm_kernels()
+    import mbotd.statuses as _st
+    if hasattr(_st, "resolve_payloads"):
+        _st.resolve_payloads()
     gc.collect()
     gc.freeze()
     from mbotd.config import RunParams

@@ -39,7 +39,7 @@ from mbotd.errors import UserError
 from mbotd.io.recording import RecordingWriter, enforce_quota, recording_path
 from mbotd.logs import ensure_configured, get_logger, set_sink
 from mbotd.sdnotify import Notifier
-from mbotd.statuses import BusStatus, LoopStatus
+from mbotd.statuses import BusStatus, LoopStatus, resolve_payloads
 
 if TYPE_CHECKING:
     from mbotd.warmup import WarmupReport
@@ -273,6 +273,7 @@ class Runtime:
             from mbotd.warmup import warm_kernels
 
             self.warmup = warm_kernels()
+        resolve_payloads()  # not at each status's first publish, on the loop
         if rp.gc_freeze:
             gc.collect()
             gc.freeze()

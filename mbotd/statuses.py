@@ -293,3 +293,11 @@ PAYLOADS: dict[str, type[Payload]] = {
               LoopStatus, BusStatus)
 }
 """The payload class of every status topic."""
+
+
+def resolve_payloads() -> None:
+    """Resolve every payload class's field kinds now: done lazily, it runs
+    ``typing.get_type_hints`` on the event loop at each status's first publish (0.3-1 ms each,
+    seconds into a live run)."""
+    for cls in PAYLOADS.values():
+        _kinds(cls)

@@ -95,8 +95,14 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
     seen: dict[str, object] = {}
     before = sys.getswitchinterval()
     threshold = gc.get_threshold()
+    from mbotd import statuses
+
+    statuses._KINDS.clear()  # noqa: SLF001 - as in a fresh process
 
     async def main(ctx: TaskContext) -> None:
+        # Every status payload's field kinds resolved before any task (not on the loop at
+        # each status's first publish).
+        seen["kinds"] = set(statuses._KINDS) >= set(statuses.PAYLOADS.values())  # noqa: SLF001
         seen["warmup"] = ctx.runtime.warmup
         seen["interval"] = sys.getswitchinterval()
         seen["frozen"] = gc.get_freeze_count()
@@ -115,6 +121,7 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
     rep = seen["warmup"]
     assert rep is not None and rep.kernels >= 40 and rep.failed == []  # type: ignore[attr-defined]
     assert seen["interval"] == 0.00025
+    assert seen["kinds"] is True
     assert isinstance(seen["frozen"], int) and seen["frozen"] > 1000
     # Generation 1 every 4th generation-0 collection, full ones as often as before (10 x 10).
     t0, t1, t2 = threshold
