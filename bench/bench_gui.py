@@ -193,17 +193,28 @@ def on_gc(phase, info):
 gc.callbacks.append(on_gc)
 
 def dump():
-    # After the first second and up to the monitor's last tick: the run's start-up and
-    # shutdown are not part of it. Times relative to the monitor's first tick.
+    # After the first second and before the run is asked to stop (or the monitor's last
+    # tick): the run's start-up and shutdown are not part of it. Times relative to the
+    # monitor's first tick.
     t0 = start[0] or 0.0
+    end = min(last[0], stop_at[0]) if stop_at[0] is not None else last[0]
     keep = [(round(t - t0, 6), n, round(c, 4), i) for t, n, c, i in samples
-            if start[0] is not None and t - t0 > 1.0 and t <= last[0]]
-    gcs[:] = [g[1:] for g in gcs if g[0] <= last[0]]
-    other = [g[1:] for g in other_gcs if g[0] <= last[0]]
+            if start[0] is not None and t - t0 > 1.0 and t < end]
+    gcs[:] = [g[1:] for g in gcs if g[0] < end]
+    other = [g[1:] for g in other_gcs if g[0] < end]
     with open(OUT, "w") as f:
         json.dump({"samples": keep, "gc": gcs, "other_gc": other, "span_s": last[0] - t0}, f)
 import atexit
 atexit.register(dump)
+stop_at = [None]  # when the run was asked to stop (the event ended): its shutdown is not measured
+from mbotd import runtime as _rt
+_request_stop = _rt.Runtime.request_stop
+
+def request_stop(self, *a, **kw):
+    if stop_at[0] is None:
+        stop_at[0] = asyncio.get_running_loop().time()
+    return _request_stop(self, *a, **kw)
+_rt.Runtime.request_stop = request_stop
 from mbotd.cli import main
 sys.exit(main())
 """
