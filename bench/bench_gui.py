@@ -116,6 +116,10 @@ if os.environ.get("MBOTD_BENCH_VIRTUAL") == "1":
     import mbotd.statuses as _st
     if hasattr(_st, "resolve_payloads"):
         _st.resolve_payloads()
+    import mbotd.runtime as _rt0
+    if hasattr(_rt0, "heap_for_large_buffers"):
+        from mbotd.config import RunParams as _RP
+        _rt0.heap_for_large_buffers(_RP().malloc_mmap_threshold_kb << 10)
     gc.collect()
     gc.freeze()
     from mbotd.config import RunParams

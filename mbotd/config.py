@@ -83,6 +83,12 @@ class RunParams:
         metadata={"help": "live runs: collect and gc.freeze() what start-up allocated, so the "
                   "run's full collections do not walk it (they took 100-200 ms)"},
     )
+    malloc_mmap_threshold_kb: int = field(
+        default=4096,
+        metadata={"help": "live runs (glibc): allocations below this come from the heap, not "
+                  "a fresh mmap (a map's 160 KB buffers page-faulted 0.2-0.3 ms per publish on "
+                  "the loop); 0 leaves malloc alone", "range": (0, 1 << 20)},
+    )
     gc_gen1_every: int = field(
         default=3,
         metadata={"help": "live runs: a generation-1 collection every this many generation-0 "

@@ -264,7 +264,8 @@ class Runtime:
         loads one during the run; collect and ``gc.freeze()`` what start-up allocated
         (modules, Numba's state, config), so later full collections no longer walk it (they
         took 55-185 ms, ``run.gc_freeze``); collect generation 1 more often in smaller steps
-        (``run.gc_gen1_every``); and shorten the interpreter's switch interval from
+        (``run.gc_gen1_every``); keep large buffers on the heap (:func:`heap_for_large_buffers`,
+        ``run.malloc_mmap_threshold_kb``); and shorten the interpreter's switch interval from
         5 ms to ``run.switch_interval_ms``, the longest the loop waits for the GIL while an
         executor thread runs Python between kernels.
         """
@@ -274,6 +275,7 @@ class Runtime:
 
             self.warmup = warm_kernels()
         resolve_payloads()  # not at each status's first publish, on the loop
+        heap_for_large_buffers(int(rp.malloc_mmap_threshold_kb) << 10)
         if rp.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -471,6 +473,35 @@ class Runtime:
         self.bus.publish(
             "log", m.LogEvent(self.clock.now_ns(), self.next_seq("log"), level, event, fields)
         )
+
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def heap_for_large_buffers(threshold: int) -> bool:
+    """glibc: serve allocations below ``threshold`` bytes from the heap (and keep twice that
+    at its top), not from a fresh ``mmap`` each.
+
+    By default an allocation of 128 KB or more is mmapped and unmapped again when freed, so
+    every map publish (the grid's copy, its encoding's buffers, 160 KB each) page-faults its
+    memory in anew: 0.2-0.3 ms on the loop per map, every map (glibc's dynamic threshold never
+    rises for same-size buffers). Returns whether it applied (False elsewhere: musl, macOS, or
+    ``threshold`` 0). Not undone: it only changes where malloc takes memory from."""
+    if threshold <= 0 or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    threshold = min(threshold, 32 << 20)  # glibc's largest mmap threshold (64-bit)
+    return bool(mallopt(_M_MMAP_THRESHOLD, threshold)) and \
+        bool(mallopt(_M_TRIM_THRESHOLD, 2 * threshold))
 
 
 def _finishing(signum: int, frame: Any) -> None:

@@ -1,5 +1,6 @@
 """What keeps a live run's event loop free: GIL-free kernels, kernels loaded before the tasks
-start, frozen start-up garbage and a short switch interval (docs/gui.md, "Event-loop lag")."""
+start, frozen start-up garbage, the collector's and malloc's settings and a short switch interval
+(docs/gui.md, "Event-loop lag")."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from mbotd.clock import run_live
 from mbotd.config import load_config
@@ -183,3 +186,16 @@ def test_live_runs_use_the_precise_selector() -> None:
         return type(asyncio.get_running_loop()._selector)  # type: ignore[attr-defined]
 
     assert run_live(selector_type()) is PreciseEpollSelector
+
+
+def test_large_buffers_come_from_the_heap_on_glibc() -> None:
+    """glibc takes the threshold (and refuses none of it); 0 leaves malloc alone."""
+    import platform
+
+    from mbotd.runtime import heap_for_large_buffers
+
+    assert heap_for_large_buffers(0) is False
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's mallopt only")
+    assert heap_for_large_buffers(4 << 20) is True
+    assert heap_for_large_buffers(1 << 40) is True  # clamped to glibc's largest
