@@ -39,7 +39,7 @@ from mbotd.errors import UserError
 from mbotd.io.recording import RecordingWriter, enforce_quota, recording_path
 from mbotd.logs import ensure_configured, get_logger, set_sink
 from mbotd.sdnotify import Notifier
-from mbotd.statuses import BusStatus, LoopStatus
+from mbotd.statuses import BusStatus, LoopStatus, resolve_payloads
 
 if TYPE_CHECKING:
     from mbotd.warmup import WarmupReport
@@ -263,7 +263,9 @@ class Runtime:
         cached Numba kernel (:mod:`mbotd.warmup`, ``run.warm_kernels``), so no first call
         loads one during the run; collect and ``gc.freeze()`` what start-up allocated
         (modules, Numba's state, config), so later full collections no longer walk it (they
-        took 55-185 ms, ``run.gc_freeze``); and shorten the interpreter's switch interval from
+        took 55-185 ms, ``run.gc_freeze``); collect generation 1 more often in smaller steps
+        (``run.gc_gen1_every``); keep large buffers on the heap (:func:`heap_for_large_buffers`,
+        ``run.malloc_mmap_threshold_kb``); and shorten the interpreter's switch interval from
         5 ms to ``run.switch_interval_ms``, the longest the loop waits for the GIL while an
         executor thread runs Python between kernels.
         """
@@ -272,14 +274,24 @@ class Runtime:
             from mbotd.warmup import warm_kernels
 
             self.warmup = warm_kernels()
+        resolve_payloads()  # not at each status's first publish, on the loop
+        heap_for_large_buffers(int(rp.malloc_mmap_threshold_kb) << 10)
         if rp.gc_freeze:
             gc.collect()
             gc.freeze()
         old_interval = sys.getswitchinterval()
         sys.setswitchinterval(float(rp.switch_interval_ms) / 1e3)
+        # Generation-1 collections (objects that outlived a generation-0 one: pose histories,
+        # queued frames) every run.gc_gen1_every instead of every 10th: each walks fewer
+        # objects. The full ones stay as frequent (threshold2 scaled to match).
+        old_threshold = gc.get_threshold()
+        t0, t1, t2 = old_threshold
+        every = int(rp.gc_gen1_every)
+        gc.set_threshold(t0, every, max(1, round(t1 * t2 / every)))
 
         def restore() -> None:
             sys.setswitchinterval(old_interval)
+            gc.set_threshold(*old_threshold)
             gc.unfreeze()
 
         return restore
@@ -352,8 +364,9 @@ class Runtime:
                 last_report = now
                 arr = np.asarray(lags)
                 lags.clear()
-                loop = LoopStatus(float(np.percentile(arr, 50)), float(np.percentile(arr, 99)),
-                                  float(arr.max()))
+                # One percentile call for both (each costs ~50 us of the loop's own time).
+                p50, p99 = np.percentile(arr, (50, 99)).tolist()
+                loop = LoopStatus(p50, p99, float(arr.max()))
                 self.bus.publish("status/loop", loop.frame(now, self.next_seq("status/loop"),
                                                            "ok", "event-loop lag"))
                 counts = BusStatus(self.bus.published_counts(), self.bus.drop_counts())
@@ -419,7 +432,10 @@ class Runtime:
             **self.header_extra,
         }
         try:
-            self.writer = RecordingWriter(path, header, on_error=self._recording_error)
+            # Live, the file writes run in the recorder's own thread: the loop never waits for
+            # the disk. Under virtual time they stay inline (a run is a pure function).
+            self.writer = RecordingWriter(path, header, on_error=self._recording_error,
+                                          background=not self.clock.virtual)
         except OSError as e:
             raise UserError(f"cannot write the recording {path}: {e.strerror or e}") from None
         self.result.recording = path
@@ -457,6 +473,35 @@ class Runtime:
         self.bus.publish(
             "log", m.LogEvent(self.clock.now_ns(), self.next_seq("log"), level, event, fields)
         )
+
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def heap_for_large_buffers(threshold: int) -> bool:
+    """glibc: serve allocations below ``threshold`` bytes from the heap (and keep twice that
+    at its top), not from a fresh ``mmap`` each.
+
+    By default an allocation of 128 KB or more is mmapped and unmapped again when freed, so
+    every map publish (the grid's copy, its encoding's buffers, 160 KB each) page-faults its
+    memory in anew: 0.2-0.3 ms on the loop per map, every map (glibc's dynamic threshold never
+    rises for same-size buffers). Returns whether it applied (False elsewhere: musl, macOS, or
+    ``threshold`` 0). Not undone: it only changes where malloc takes memory from."""
+    if threshold <= 0 or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    threshold = min(threshold, 32 << 20)  # glibc's largest mmap threshold (64-bit)
+    return bool(mallopt(_M_MMAP_THRESHOLD, threshold)) and \
+        bool(mallopt(_M_TRIM_THRESHOLD, 2 * threshold))
 
 
 def _finishing(signum: int, frame: Any) -> None:

@@ -1,5 +1,6 @@
 """What keeps a live run's event loop free: GIL-free kernels, kernels loaded before the tasks
-start, frozen start-up garbage and a short switch interval (docs/gui.md, "Event-loop lag")."""
+start, frozen start-up garbage, the collector's and malloc's settings and a short switch interval
+(docs/gui.md, "Event-loop lag")."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from mbotd.clock import run_live
 from mbotd.config import load_config
@@ -90,15 +93,23 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
         tmp_path: Path) -> None:
     """Tasks (and so the systemd READY, sent by one) start only after the warm-up; the
     interpreter's settings are restored when the run ends."""
-    cfg = load_config(None, [f"recording.directory='{tmp_path}'", "run.switch_interval_ms=0.25"],
-                      env={})
+    cfg = load_config(None, [f"recording.directory='{tmp_path}'", "run.switch_interval_ms=0.25",
+                             "run.gc_gen1_every=4"], env={})
     seen: dict[str, object] = {}
     before = sys.getswitchinterval()
+    threshold = gc.get_threshold()
+    from mbotd import statuses
+
+    statuses._KINDS.clear()  # noqa: SLF001 - as in a fresh process
 
     async def main(ctx: TaskContext) -> None:
+        # Every status payload's field kinds resolved before any task (not on the loop at
+        # each status's first publish).
+        seen["kinds"] = set(statuses._KINDS) >= set(statuses.PAYLOADS.values())  # noqa: SLF001
         seen["warmup"] = ctx.runtime.warmup
         seen["interval"] = sys.getswitchinterval()
         seen["frozen"] = gc.get_freeze_count()
+        seen["threshold"] = gc.get_threshold()
 
     rt = Runtime(cfg, [TaskSpec("main", main, TaskPolicy.MAIN)], handle_signals=False)
     res = run_live(rt.run())
@@ -113,9 +124,14 @@ def test_live_run_warms_freezes_and_shortens_the_switch_interval_before_any_task
     rep = seen["warmup"]
     assert rep is not None and rep.kernels >= 40 and rep.failed == []  # type: ignore[attr-defined]
     assert seen["interval"] == 0.00025
+    assert seen["kinds"] is True
     assert isinstance(seen["frozen"], int) and seen["frozen"] > 1000
+    # Generation 1 every 4th generation-0 collection, full ones as often as before (10 x 10).
+    t0, t1, t2 = threshold
+    assert seen["threshold"] == (t0, 4, round(t1 * t2 / 4))
     assert sys.getswitchinterval() == before
     assert gc.get_freeze_count() == 0
+    assert gc.get_threshold() == threshold
 
 
 def test_virtual_run_leaves_the_interpreter_alone(tmp_path: Path) -> None:
@@ -128,10 +144,12 @@ def test_virtual_run_leaves_the_interpreter_alone(tmp_path: Path) -> None:
     async def main(ctx: TaskContext) -> None:
         seen["warmup"] = ctx.runtime.warmup
         seen["interval"] = sys.getswitchinterval()
+        seen["threshold"] = gc.get_threshold()
 
     rt = Runtime(cfg, [TaskSpec("main", main, TaskPolicy.MAIN)], record=False, handle_signals=False)
     run_virtual(rt.run())
-    assert seen == {"warmup": None, "interval": sys.getswitchinterval()}
+    assert seen == {"warmup": None, "interval": sys.getswitchinterval(),
+                    "threshold": gc.get_threshold()}
 
 
 def test_precise_selector_waits_at_least_the_timeout_and_reports_ready_files() -> None:
@@ -168,3 +186,16 @@ def test_live_runs_use_the_precise_selector() -> None:
         return type(asyncio.get_running_loop()._selector)  # type: ignore[attr-defined]
 
     assert run_live(selector_type()) is PreciseEpollSelector
+
+
+def test_large_buffers_come_from_the_heap_on_glibc() -> None:
+    """glibc takes the threshold (and refuses none of it); 0 leaves malloc alone."""
+    import platform
+
+    from mbotd.runtime import heap_for_large_buffers
+
+    assert heap_for_large_buffers(0) is False
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's mallopt only")
+    assert heap_for_large_buffers(4 << 20) is True
+    assert heap_for_large_buffers(1 << 40) is True  # clamped to glibc's largest
