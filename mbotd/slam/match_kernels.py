@@ -181,12 +181,26 @@ def correlative_search(padded: F32, origin_x: float, origin_y: float, resolution
     out[4] = best
 
 
+_SQRT2 = math.sqrt(2.0)
+_SQRT_FLOOR = 0.02
+"""Floor of ``sqrt(1 - f)`` in its derivative (a point within ~1 mm of a wall's crest)."""
+
+
 @kernel
 def _cost(padded: F32, origin_x: float, origin_y: float, inv: float, px: F64, py: F64,
           x: float, y: float, th: float, tx: float, ty: float, tth: float, lam_t: float,
-          lam_r: float, grad: F64, hess: F64, want: bool, ux: F64, uy: F64) -> float:
+          lam_r: float, grad: F64, hess: F64, want: bool, ux: F64, uy: F64,
+          sigma: float) -> float:
     """Cost at (x, y, th); with ``want`` also its gradient and Gauss-Newton Hessian (data
     part only in ``hess[9:18]``, unnormalised, for the covariance).
+
+    The residual of a point is ``1 - f`` (``sigma`` = 0: the cost ``mean((1 - f)^2)``) or
+    ``sqrt(1 - f)`` (``sigma`` > 0, the field's sigma in m: the cost ``mean(1 - f)``). Near a wall
+    ``1 - f ~ d^2 / 2 sigma^2``, so the first is quartic in the point's distance ``d``: the
+    points on their wall (d ~ 0) pull nothing and the few 1-2 sigma off (corners, a new
+    wall's far face) decide the pose. The second is quadratic in ``d`` near the wall (least
+    squares in distance, as the particle filter's Gaussian sensor model) and saturates beyond
+    a few sigma (a Welsch-type robust kernel).
 
     ``ux``, ``uy`` (world frame, per point; 0 for none) are the tangents of the points that
     lie on a straight piece of their own scan: such a point is read at its position with
@@ -217,12 +231,33 @@ def _cost(padded: F32, origin_x: float, origin_y: float, inv: float, px: F64, py
         u = (wx - origin_x) * inv - 0.5
         v = (wy - origin_y) * inv - 0.5
         f, gu, gv = _bicubic(padded, u, v)
-        r = 1.0 - f
-        cost += r * r
+        if sigma > 0.0:
+            e = max(1.0 - f, 0.0)
+            r = math.sqrt(e)
+            cost += e
+            # d sqrt(1 - f) = -grad f / (2 r): near the crest both vanish (the ratio tends
+            # to the wall normal / (sigma sqrt 2), the largest it is anywhere on a Gaussian
+            # profile), so the Jacobian is capped there; the gradient r J = -grad f / 2
+            # stays exact (0 where interpolation overshoots 1)
+            dr = -0.5 * inv / max(r, _SQRT_FLOOR)
+            rg = max(r, _SQRT_FLOOR) if f < 1.0 else 0.0
+        else:
+            r = 1.0 - f
+            cost += r * r
+            dr = -inv
+            rg = r
         if want:
-            # d r / d(x, y, th) = -grad f . (I - u u^T) d(point)/d(pose), grad f per metre
-            gx = -gu * inv
-            gy = -gv * inv
+            # d r / d(x, y, th) = dr/df grad f . (I - u u^T) d(point)/d(pose), per metre
+            gx = gu * dr
+            gy = gv * dr
+            if sigma > 0.0:
+                cap = 1.0 / (sigma * _SQRT2)
+                norm = math.hypot(gx, gy)
+                if norm > cap:
+                    k = cap / norm
+                    gx *= k
+                    gy *= k
+                    rg /= k
             if tux != 0.0 or tuy != 0.0:
                 gt = gx * tux + gy * tuy
                 gx -= gt * tux
@@ -230,9 +265,9 @@ def _cost(padded: F32, origin_x: float, origin_y: float, inv: float, px: F64, py
             j0 = gx
             j1 = gy
             j2 = gx * (-qy) + gy * qx
-            grad[0] += j0 * r
-            grad[1] += j1 * r
-            grad[2] += j2 * r
+            grad[0] += j0 * rg
+            grad[1] += j1 * rg
+            grad[2] += j2 * rg
             hess[9] += j0 * j0
             hess[10] += j0 * j1
             hess[11] += j0 * j2
@@ -280,7 +315,8 @@ def _solve3(a: F64, b: F64, out: F64) -> bool:
 def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px: F64,
            py: F64, x: float, y: float, th: float, tx: float, ty: float, tth: float,
            lam_t: float, lam_r: float, iterations: int, out: F64, tan_x: F64,
-           tan_y: F64, prior_var_xy: float, prior_var_th: float, n_eff: float) -> int:
+           tan_y: F64, prior_var_xy: float, prior_var_th: float, n_eff: float,
+           sigma: float = 0.0) -> int:
     """Levenberg-Marquardt from (x, y, th); returns the iterations taken. ``out`` = (x, y, theta,
     mean field value, cost, then the 9 entries of the unnormalised data Hessian sum J^T J,
     then the mean squared residual). ``tan_x``, ``tan_y``: per point, the unit tangent (robot
@@ -305,14 +341,14 @@ def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px:
     neg = np.zeros(3, dtype=np.float64)
     if (prior_var_xy > 0.0 or prior_var_th > 0.0) and n > 0:
         mse0 = _cost(padded, origin_x, origin_y, inv, px, py, x, y, th, tx, ty, tth, 0.0,
-                     0.0, grad, hess, False, ux, uy)
+                     0.0, grad, hess, False, ux, uy, sigma)
         scale = max(mse0, 1e-4) / max(min(float(n), n_eff), 1.0)
         if prior_var_xy > 0.0:
             lam_t = scale / prior_var_xy
         if prior_var_th > 0.0:
             lam_r = scale / prior_var_th
     cost = _cost(padded, origin_x, origin_y, inv, px, py, x, y, th, tx, ty, tth, lam_t,
-                 lam_r, grad, hess, True, ux, uy)
+                 lam_r, grad, hess, True, ux, uy, sigma)
     it = 0
     mu = 1e-3
     damped = np.zeros(9, dtype=np.float64)
@@ -330,7 +366,7 @@ def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px:
         ny = y + step[1]
         nth = th + step[2]
         c2 = _cost(padded, origin_x, origin_y, inv, px, py, nx, ny, nth, tx, ty, tth, lam_t,
-                   lam_r, grad, hess, False, ux, uy)
+                   lam_r, grad, hess, False, ux, uy, sigma)
         if c2 < cost:
             x = nx
             y = ny
@@ -338,7 +374,7 @@ def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px:
             cost = c2
             mu = max(mu / 3.0, 1e-7)
             cost = _cost(padded, origin_x, origin_y, inv, px, py, x, y, th, tx, ty, tth,
-                         lam_t, lam_r, grad, hess, True, ux, uy)
+                         lam_t, lam_r, grad, hess, True, ux, uy, sigma)
             if abs(step[0]) < 1e-5 and abs(step[1]) < 1e-5 and abs(step[2]) < 1e-6:
                 break
         else:
@@ -347,7 +383,7 @@ def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px:
                 break
     # final statistics at the accepted pose
     _cost(padded, origin_x, origin_y, inv, px, py, x, y, th, tx, ty, tth, lam_t, lam_r, grad,
-          hess, True, ux, uy)
+          hess, True, ux, uy, sigma)
     c = math.cos(th)
     s = math.sin(th)
     tot = 0.0
@@ -362,7 +398,7 @@ def refine(padded: F32, origin_x: float, origin_y: float, resolution: float, px:
             wy -= a * uy[p]
         f, _, _ = _bicubic(padded, (wx - origin_x) * inv - 0.5, (wy - origin_y) * inv - 0.5)
         tot += f
-        sq += (1.0 - f) * (1.0 - f)
+        sq += max(1.0 - f, 0.0) if sigma > 0.0 else (1.0 - f) * (1.0 - f)
     nn = max(n, 1)
     out[0] = x
     out[1] = y

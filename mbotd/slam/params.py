@@ -349,6 +349,10 @@ class GraphParams:
     refine_odometry_prior_heading: bool = False
     """...and its heading too (else ``refine_rotation_weight``): wheel odometry's heading is
     the least trustworthy part in fast turns, and a scan's heading is rarely degenerate."""
+    refine_residual: str = "sqrt"
+    """The refinement's residual per point: ``field``, ``1 - f`` (cost ``mean((1 - f)^2)``,
+    quartic in the point's distance to its wall near it); ``sqrt``, ``sqrt(1 - f)`` (cost
+    ``mean(1 - f)``: least squares in distance near the wall, saturating a few sigma out)."""
     refine_iterations: int = 20
     """Gauss-Newton iterations (at most) of the sub-cell refinement."""
     refine_translation_weight: float = 0.01
@@ -441,6 +445,8 @@ class GraphParams:
         for name in ("refine_odometry_prior", "refine_odometry_prior_heading"):
             _check(isinstance(getattr(self, name), bool), f"graph.{name}", getattr(self, name),
                    "true or false")
+        _check(self.refine_residual in ("field", "sqrt"), "graph.refine_residual",
+               self.refine_residual, "'field' or 'sqrt'")
         _check(self.match_field in ("cells", "pieces"), "graph.match_field", self.match_field,
                "'cells' or 'pieces'")
         _check(_finite(self.rematch_below) and 0 <= self.rematch_below <= 1,

@@ -193,7 +193,8 @@ def refine_pose(field: LikelihoodField, px: F64, py: F64, start: Pose2, p: Graph
                 float(start.x), float(start.y), float(start.theta), float(tg.x),
                 float(tg.y), float(tg.theta), p.refine_translation_weight,
                 p.refine_rotation_weight, p.refine_iterations, r, tan_x, tan_y,
-                var_xy, var_th, p.match_effective_points)
+                var_xy, var_th, p.match_effective_points,
+                p.field_sigma_m if p.refine_residual == "sqrt" else 0.0)
     th = math.remainder(float(r[2]), 2 * math.pi)
     cov = covariance(r[5:14], float(r[14]), int(px.shape[0]), p)
     return Match(Pose2(float(r[0]), float(r[1]), th), float(r[3]), cov, search_score, int(it))

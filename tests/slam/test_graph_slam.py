@@ -87,6 +87,7 @@ def test_a_scan_along_a_corridor_is_not_pulled_back_towards_the_submap() -> None
         sm.insert(k, geometry(p), relative(sm.frame, p))
     sm.refresh_field()
     g = GraphParams()
+    quartic = GraphParams(refine_residual="field")
     seed = relative(sm.frame, poses[-1])
     with_tan, without = [], []
     for _ in range(10):
@@ -97,7 +98,10 @@ def test_a_scan_along_a_corridor_is_not_pulled_back_towards_the_submap() -> None
         assert np.count_nonzero(tan[0] ** 2 + tan[1] ** 2) > px.size // 3
         m = match_scan(sm.field, px, py, seed, 0.115, 0.05, g, tangents=tan)
         with_tan.append(m.pose.x - seed.x)
-        without.append(match_scan(sm.field, px, py, seed, 0.115, 0.05, g).pose.x - seed.x)
+        # the pull is strongest with the quartic residual (1 - f): the points on their wall
+        # pull nothing and the dots decide; the default sqrt residual halves it
+        without.append(match_scan(sm.field, px, py, seed, 0.115, 0.05, quartic).pose.x
+                       - seed.x)
         # across the corridor the match is sure (at the floor), along it less so
         assert math.sqrt(m.cov[0, 0]) > 1.2 * math.sqrt(m.cov[1, 1])
     assert abs(float(np.mean(with_tan))) < 0.004, with_tan
