@@ -476,7 +476,7 @@ class GraphSlam:
         return Submap(len(self.submaps), anchor, frame, self._half, self.resolution,
                       p.mapping, p.graph.field_sigma_m, p.sensor.obstacle_threshold,
                       p.graph.match_field == "pieces",
-                      self._spare.pop() if self._spare else None)
+                      self._spare.pop() if self._spare else None, published=True)
 
     def _start_submap(self, node: Node) -> None:
         sm = self._new_submap(node.index, Pose2(node.local.x, node.local.y, 0.0))
@@ -624,7 +624,7 @@ class GraphSlam:
                                   grid.origin_y)
         for sm in self.submaps:
             p = self.submap_pose(sm)
-            g = sm.grid
+            g = sm.map_grid
             place_submap(out.log_odds, float(out.origin_x), float(out.origin_y),
                          float(out.resolution), g.log_odds, float(g.origin_x),
                          float(g.origin_y), float(g.resolution), float(p.x), float(p.y),

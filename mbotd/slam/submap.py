@@ -123,9 +123,13 @@ class Submap:
 
     def __init__(self, index: int, anchor: int, frame: Pose2, half_m: float, resolution: float,
                  mapping: MappingParams, sigma: float, threshold: int,
-                 pieces: bool = False, buffers: Buffers | None = None) -> None:
+                 pieces: bool = False, buffers: Buffers | None = None,
+                 published: bool = False) -> None:
         """``buffers``: the reset per-cell arrays of a finished submap of the same size
-        (:meth:`take_buffers`), used instead of allocating tens of MB within one scan."""
+        (:meth:`take_buffers`), used instead of allocating tens of MB within one scan.
+        ``published``: also keep the published map of the same scans (hits
+        ``mapping.hit_depth`` behind each face, as the particle filter's ``Mapper(...,
+        published=True)``; only when ``hit_depth`` > 0), which :attr:`map_grid` then is."""
         self.index = index
         self.pieces = pieces
         """Match field from wall pieces through the hit centroids, else from occupied cell
@@ -143,7 +147,9 @@ class Submap:
         self.threshold = int(threshold)
         self.sigma = float(sigma)
         self.mapper: Mapper | None = Mapper(self.grid, mapping, self.threshold,
-                                            reuse=spare.mapper if spare else None)
+                                            reuse=spare.mapper if spare else None,
+                                            published=published)
+        self._published: OccupancyGrid | None = self.mapper.published
         self._occupied = spare.occupied if spare is not None else np.zeros(
             self.grid.log_odds.shape, dtype=np.bool_)
         # only ever read where _cell_segments wrote it first
@@ -161,6 +167,12 @@ class Submap:
         self.retired = False
         self.pyramid: U8 | None = None
         self.pyramid_pad = 0
+
+    @property
+    def map_grid(self) -> OccupancyGrid:
+        """The grid to place into the global map: the published one when kept, else
+        :attr:`grid` (the one matched against)."""
+        return self._published if self._published is not None else self.grid
 
     def contains(self, q: Pose2, margin_m: float) -> bool:
         """Whether a pose in the submap frame lies ``margin_m`` inside the grid's extent."""
@@ -229,6 +241,12 @@ class Submap:
             lo = np.ascontiguousarray(g.log_odds[y0:y1, x0:x1])
             self.grid = OccupancyGrid(lo, g.origin_x + x0 * g.resolution,
                                       g.origin_y + y0 * g.resolution, g.resolution)
+            if self._published is not None:
+                # its hits lie a little behind the faces: a cell beyond the known ones at most
+                pg = self._published.log_odds
+                self._published = OccupancyGrid(np.ascontiguousarray(pg[y0:y1, x0:x1]),
+                                                self.grid.origin_x, self.grid.origin_y,
+                                                g.resolution)
             old = self.field
             self.field = match_field(self.grid, self.sigma)
             self.field.padded[1:-1, 1:-1] = old.padded[y0 + 1:y1 + 1, x0 + 1:x1 + 1]
@@ -279,6 +297,8 @@ class Submap:
         """Memory held by the grid, the field, the pyramid and (while active) the mapper."""
         n = (self.grid.log_odds.nbytes + self.field.padded.nbytes + self._occupied.nbytes
              + self._segs.nbytes)
+        if self._published is not None:
+            n += self._published.log_odds.nbytes
         if self.pyramid is not None:
             n += self.pyramid.nbytes
         if self.mapper is not None:

@@ -268,3 +268,28 @@ def test_the_same_input_twice_gives_identical_poses() -> None:
     _, a, _, _ = _run(world, path, seed=7)
     _, b, _, _ = _run(world, path, seed=7)
     assert np.array_equal(a, b)
+
+
+def test_the_published_map_puts_hits_behind_the_faces_and_leaves_matching_alone() -> None:
+    """With ``mapping.hit_depth`` > 0 the graph backend's map (what the planner and the
+    events get) is built like the particle filter's published map: each hit lies behind the
+    face, so the free cell before a face on a cell border stays free; the grids matched
+    against, and so the poses, are the same as without it."""
+    from mbotd.slam.evaluation import map_precision_recall
+
+    world = _room()
+    path = UnicyclePath(Pose(1.5, 2.2, 0.0), ((6.0, 0.3, 0.0), (4.0, 0.2, 0.4)))
+    out = {}
+    for depth in (0.0, 0.02):
+        params = SlamParams(mapping=MappingParams(max_range=8.0, hit_depth=depth))
+        slam, est, tru, _ = _run(world, path, seed=5, params=params)
+        out[depth] = (est, slam.render(slam.fitted_grid()))
+    assert np.array_equal(out[0.0][0], out[0.02][0])
+    plain, deep = out[0.0][1], out[0.02][1]
+    assert np.count_nonzero(deep.log_odds > 0) < 0.9 * np.count_nonzero(plain.log_odds > 0)
+    # the true walls lie within a cell of the deeper hits, and they are all still mapped
+    tight = map_precision_recall(deep, world, tolerance=0)
+    loose = map_precision_recall(plain, world, tolerance=0)
+    assert tight.precision > loose.precision
+    assert map_precision_recall(deep, world).recall \
+        >= map_precision_recall(plain, world).recall - 0.01
