@@ -87,6 +87,7 @@ def test_a_scan_along_a_corridor_is_not_pulled_back_towards_the_submap() -> None
         sm.insert(k, geometry(p), relative(sm.frame, p))
     sm.refresh_field()
     g = GraphParams()
+    quartic = GraphParams(refine_residual="field")
     seed = relative(sm.frame, poses[-1])
     with_tan, without = [], []
     for _ in range(10):
@@ -97,7 +98,10 @@ def test_a_scan_along_a_corridor_is_not_pulled_back_towards_the_submap() -> None
         assert np.count_nonzero(tan[0] ** 2 + tan[1] ** 2) > px.size // 3
         m = match_scan(sm.field, px, py, seed, 0.115, 0.05, g, tangents=tan)
         with_tan.append(m.pose.x - seed.x)
-        without.append(match_scan(sm.field, px, py, seed, 0.115, 0.05, g).pose.x - seed.x)
+        # the pull is strongest with the quartic residual (1 - f): the points on their wall
+        # pull nothing and the dots decide; the default sqrt residual halves it
+        without.append(match_scan(sm.field, px, py, seed, 0.115, 0.05, quartic).pose.x
+                       - seed.x)
         # across the corridor the match is sure (at the floor), along it less so
         assert math.sqrt(m.cov[0, 0]) > 1.2 * math.sqrt(m.cov[1, 1])
     assert abs(float(np.mean(with_tan))) < 0.004, with_tan
@@ -194,9 +198,9 @@ def _ate(est: np.ndarray, tru: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((est[:, :2] - tru[:, :2]) ** 2, axis=1))))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 target not met yet: the loop closes (odometry "
-                   "0.65 m -> 3.2 cm) but a heading error of 0.2-0.3 degrees picked up in the "
-                   "first metres stays in the map and leaves ATE above 3 cm on this world")
+@pytest.mark.xfail(strict=True, reason="issue 11 target not met yet: the loop closes and ATE "
+                   "is 2.94 cm (odometry 0.65 m), but 2 of 416 closures are off the true "
+                   "relative pose by more than 10 cm (25 cm at score 0.622, 17 cm at 0.736)")
 def test_a_long_loop_with_drifting_odometry_closes() -> None:
     world = _ring_world()
     slam, est, tru, odom = _run(world, _ring_path(1.25), seed=3)
@@ -264,3 +268,28 @@ def test_the_same_input_twice_gives_identical_poses() -> None:
     _, a, _, _ = _run(world, path, seed=7)
     _, b, _, _ = _run(world, path, seed=7)
     assert np.array_equal(a, b)
+
+
+def test_the_published_map_puts_hits_behind_the_faces_and_leaves_matching_alone() -> None:
+    """With ``mapping.hit_depth`` > 0 the graph backend's map (what the planner and the
+    events get) is built like the particle filter's published map: each hit lies behind the
+    face, so the free cell before a face on a cell border stays free; the grids matched
+    against, and so the poses, are the same as without it."""
+    from mbotd.slam.evaluation import map_precision_recall
+
+    world = _room()
+    path = UnicyclePath(Pose(1.5, 2.2, 0.0), ((6.0, 0.3, 0.0), (4.0, 0.2, 0.4)))
+    out = {}
+    for depth in (0.0, 0.02):
+        params = SlamParams(mapping=MappingParams(max_range=8.0, hit_depth=depth))
+        slam, est, tru, _ = _run(world, path, seed=5, params=params)
+        out[depth] = (est, slam.render(slam.fitted_grid()))
+    assert np.array_equal(out[0.0][0], out[0.02][0])
+    plain, deep = out[0.0][1], out[0.02][1]
+    assert np.count_nonzero(deep.log_odds > 0) < 0.9 * np.count_nonzero(plain.log_odds > 0)
+    # the true walls lie within a cell of the deeper hits, and they are all still mapped
+    tight = map_precision_recall(deep, world, tolerance=0)
+    loose = map_precision_recall(plain, world, tolerance=0)
+    assert tight.precision > loose.precision
+    assert map_precision_recall(deep, world).recall \
+        >= map_precision_recall(plain, world).recall - 0.01
