@@ -2,6 +2,7 @@
 
     python bench/bench_events.py [--seeds 0-4] [--seeds-event3 SPEC] [--events 1 2 3 4]
                                  [--kidnap -1 0 1 2 3 | --kidnap seed] [--jobs N]
+                                 [--mazes N [--maze-seeds SPEC] [--maze-size COLS ROWS]]
                                  [--set KEY=VALUE ...]
     python bench/bench_events.py --many --jobs 2     # seeds 1000-1099 (event 3: 1000-1019)
 
@@ -12,6 +13,11 @@ JSON line with every row. Event 4 runs once per seed and kidnap pose (``event.ki
 -1 is the world's start; ``--kidnap seed`` puts each run at the kidnap pose of its own seed).
 Runs under the virtual clock, as `mbotd event` does; ``--jobs`` runs that many at once in
 worker processes (each run is deterministic, so the figures do not depend on it).
+
+``--mazes N`` adds event 3 in N random mazes drawn at run time by
+:func:`mbotd.sim.worldgen.random_maze_world` (8 x 8 cells with loops by default; maze seeds
+0..N-1, or ``--maze-seeds``; each run's ``run.seed`` is its maze's seed), summarised apart as
+"event 3 mazes" with precision, recall and explored_fraction per maze.
 """
 
 from __future__ import annotations
@@ -48,24 +54,30 @@ def seed_list(specs: list[str]) -> list[int]:
     return out
 
 
-def run_one(job: tuple[int, int, int | None, list[str], str]) -> dict[str, Any]:
+Job = tuple[int, int, int | None, list[str], str, str | None]
+"""(event, seed, kidnap seed, overrides, scratch directory, world file or None)."""
+
+
+def run_one(job: Job) -> dict[str, Any]:
     """One event run in this process: its row."""
     from mbotd.config import load_config
     from mbotd.events import run_event
 
-    n, seed, kidnap, overrides, parent = job
+    n, seed, kidnap, overrides, parent, world = job
     # A directory per run: the recorder's quota sweep lists its directory, and a run in another
     # worker deleting its own recording meanwhile made that sweep fail (FileNotFoundError).
     directory = tempfile.mkdtemp(prefix=f"e{n}-{seed}-", dir=parent)
     extra = [] if kidnap is None else [f"event.kidnap_seed={kidnap}"]
     cfg = load_config(None, [f"recording.directory='{directory}'", f"run.seed={seed}",
                              "log.level='error'", *extra, *overrides], env={})
-    s = run_event(cfg, n, out=None)
+    s = run_event(cfg, n, world, out=None)
     for f in [s.recording, *s.map_files]:  # as `mbotd event` would run it, without the files
         if f:
             Path(f).unlink(missing_ok=True)
     shutil.rmtree(directory, ignore_errors=True)
     row = {k: getattr(s, k) for k in ROW_KEYS}
+    row["world"] = s.world
+    row["maze"] = world is not None
     row["speedup"] = round(s.time_s / s.wall_s, 1) if s.wall_s else None
     truth = s.details.get("truth") or {}
     row["truth_completed"] = truth.get("completed")
@@ -83,7 +95,8 @@ def run_one(job: tuple[int, int, int | None, list[str], str]) -> dict[str, Any]:
 
 def line(row: dict[str, Any]) -> str:
     n = row["event"]
-    text = (f"event {n} seed {row['seed']}: completed={row['completed']} "
+    where = f" maze {row['world']}" if row.get("maze") else ""
+    text = (f"event {n}{where} seed {row['seed']}: completed={row['completed']} "
             f"time={row['time_s']:.2f}s wall={row['wall_s']:.2f}s ({row['speedup']}x) "
             f"bumps={row['bumps']} pos_err={row['final_position_error_m']}")
     if n == 4:
@@ -114,7 +127,7 @@ def summary(n: int, rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "min": round(min(vals), 4)}
 
     out: dict[str, Any] = {
-        "event": n, "runs": len(rows),
+        "event": n, "runs": len(rows), "mazes": any(r.get("maze") for r in rows),
         "completed": sum(bool(r["completed"]) for r in rows),
         "bumps": sum(int(r["bumps"] or 0) for r in rows),
         "runs_with_bumps": [r["seed"] for r in rows if r["bumps"]],
@@ -145,30 +158,53 @@ def main() -> int:
     ap.add_argument("--many", action="store_true",
                     help="the success set: seeds 1000-1099, event 3 1000-1019, event 4 at "
                     "each seed's own kidnap pose")
-    ap.add_argument("--events", type=int, nargs="+", default=list(AVAILABLE))
+    ap.add_argument("--events", type=int, nargs="+", default=None,
+                    help="events to run on --seeds (default: all; none with --mazes alone)")
     ap.add_argument("--kidnap", nargs="+", default=["-1", "0", "1", "2", "3"],
                     help="event 4: kidnap seeds (-1: the world's start pose), or 'seed': "
                     "each run's own seed")
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (worker processes)")
+    ap.add_argument("--mazes", type=int, default=0, metavar="N",
+                    help="also run event 3 in N random worldgen mazes (generated now; "
+                    "see --maze-seeds, --maze-size)")
+    ap.add_argument("--maze-seeds", nargs="+", default=None, metavar="SPEC",
+                    help="the mazes' seeds (default 0..N-1; sets N when --mazes is absent)")
+    ap.add_argument("--maze-size", type=int, nargs=2, default=[8, 8], metavar=("COLS", "ROWS"),
+                    help="maze size in cells (default 8 8)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run (as mbotd --set)")
     args = ap.parse_args()
+    if args.events is None:
+        args.events = [] if (args.mazes or args.maze_seeds) else list(AVAILABLE)
     if args.many:
         args.seeds, args.seeds_event3, args.kidnap = ["1000-1099"], ["1000-1019"], ["seed"]
     try:
         seeds = seed_list(args.seeds)
         seeds3 = seed_list(args.seeds_event3) if args.seeds_event3 else seeds
+        maze_seeds = seed_list(args.maze_seeds) if args.maze_seeds else list(range(args.mazes))
     except (ValueError, argparse.ArgumentTypeError) as e:
         ap.error(f"--seeds: {e}")
+    if args.mazes < 0 or (args.maze_seeds and args.mazes and len(maze_seeds) != args.mazes):
+        ap.error(f"--mazes {args.mazes} does not match the {len(maze_seeds)} --maze-seeds")
+    if min(args.maze_size) < 2:
+        ap.error(f"--maze-size {args.maze_size}: a maze needs at least 2 x 2 cells")
     own_kidnap = args.kidnap == ["seed"]
     kidnaps = [] if own_kidnap else [int(k) for k in args.kidnap]
     with tempfile.TemporaryDirectory() as d:
-        jobs: list[tuple[int, int, int | None, list[str], str]] = []
+        jobs: list[Job] = []
         for n in args.events:
             for seed in seeds3 if n == 3 else seeds:
                 ks: list[int | None] = [None] if n != 4 else [seed] if own_kidnap else \
                     list(kidnaps)
-                jobs += [(n, seed, k, args.overrides, d) for k in ks]
+                jobs += [(n, seed, k, args.overrides, d, None) for k in ks]
+        if maze_seeds:
+            from mbotd.sim.worldgen import random_maze_world, write_world
+
+            cols, nrows = args.maze_size
+            for seed in maze_seeds:
+                w = random_maze_world(seed, cols, nrows)
+                print(f"maze {w.name}: {w.description}", file=sys.stderr, flush=True)
+                jobs.append((3, seed, None, args.overrides, d, str(write_world(w, Path(d)))))
         rows: list[dict[str, Any]] = []
         if args.jobs > 1:
             with concurrent.futures.ProcessPoolExecutor(args.jobs) as pool:
@@ -180,12 +216,16 @@ def main() -> int:
             for k, j in enumerate(jobs, 1):
                 rows.append(run_one(j))
                 print(f"[{k}/{len(jobs)}] {line(rows[-1])}", file=sys.stderr, flush=True)
-    rows.sort(key=lambda r: (r["event"], r["seed"], r.get("kidnap_seed") or -2))
+    rows.sort(key=lambda r: (r["maze"], r["event"], r["seed"], r.get("kidnap_seed") or -2))
     summaries = []
-    for n in args.events:
-        sm = summary(n, [r for r in rows if r["event"] == n])
+    groups = [(n, False) for n in args.events] + ([(3, True)] if maze_seeds else [])
+    for n, mazes in groups:
+        sm = summary(n, [r for r in rows if r["event"] == n and r["maze"] == mazes])
+        if not sm["runs"]:
+            continue
         summaries.append(sm)
-        print(f"event {n}: {sm['completed']}/{sm['runs']} completed, {sm['bumps']} bumps "
+        print(f"event {n}{' mazes' if mazes else ''}: {sm['completed']}/{sm['runs']} "
+              f"completed, {sm['bumps']} bumps "
               f"{sm['runs_with_bumps'] or ''}, verdict differs from the truth's on "
               f"{len(sm['truth_disagrees'])} {sm['truth_disagrees'] or ''}; "
               + ", ".join(f"{k} {v['median']} median / {v['max']} max"

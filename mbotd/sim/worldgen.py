@@ -269,6 +269,41 @@ def build_worlds() -> list[WorldSpec]:
     return worlds
 
 
+def random_maze_world(seed: int, cols: int = 8, rows: int = 8) -> WorldSpec:
+    """Event 3's world redrawn from ``seed``: a ``cols`` x ``rows`` maze with loops (as many
+    removed walls as the shipped event-3 maze has per cell, give or take), entered at cell
+    (0, 0) facing +x, with at least four junctions and four dead ends (one of each below
+    6 x 6). Generated at run time for benchmarks over mazes nothing was tuned on
+    (``bench/bench_events.py --mazes N``)."""
+    if cols < 2 or rows < 2:
+        raise ValueError(f"a maze needs at least 2 x 2 cells, not {cols} x {rows}")
+    rng = np.random.default_rng([0x6D617A65, seed])
+    base = max(2, round(6 * cols * rows / 64))
+    need = 4 if cols * rows >= 36 else 1
+    for _attempt in range(100):
+        loops = int(rng.integers(base, 2 * base + 1))
+        maze = _opening_east_at_start(backtracker(cols, rows, rng, loops=loops))
+        junctions, dead_ends = maze.degree_counts()
+        if junctions >= need and dead_ends >= need:
+            break
+    else:  # pragma: no cover - a 100-in-a-row miss would be a generator bug
+        raise RuntimeError(f"no {cols} x {rows} maze with {need} junctions and dead ends")
+    w = (cols * PITCH + WALL) * RES
+    h = (rows * PITCH + WALL) * RES
+    return WorldSpec(
+        f"maze{seed}", f"Random {cols} x {rows} cell maze ({w:.1f} m x {h:.1f} m) from seed "
+        f"{seed}: {loops} loops, {junctions} junctions, {dead_ends} dead ends",
+        render(maze), (0.0, 0.0, 0.0), [])
+
+
+def write_world(w: WorldSpec, out: Path) -> Path:
+    """Write one world's map (PGM + YAML) and TOML sidecar into ``out``; returns the TOML."""
+    save_map(w.grid, out / f"{w.name}.yaml")
+    p = out / f"{w.name}.toml"
+    atomic_write_bytes(p, w.toml().encode())
+    return p
+
+
 def _depth(maze: Maze, c: tuple[int, int]) -> int:
     return _depth_from(maze, (0, 0), c)
 
