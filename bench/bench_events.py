@@ -108,7 +108,11 @@ def line(row: dict[str, Any]) -> str:
         text += (f" head_err={row['final_heading_error_deg']} "
                  f"P={row['map_precision']} R={row['map_recall']}")
         if n == 3:
-            text += f" explored={row['explored_fraction']}"
+            d = row["details"]
+            text += (f" explored={row['explored_fraction']} (missing: unseen "
+                     f"{d.get('missing_unseen')}, beside walls {d.get('missing_beside_wall')}, "
+                     f"elsewhere {d.get('missing_elsewhere')}) slam_err rms "
+                     f"{d.get('slam_error_rms_m')} max {d.get('slam_error_max_m')}")
     if row["truth_completed"] != row["completed"]:
         text += f" TRUTH DISAGREES: {row['truth_reason']}"
     if not row["completed"]:
@@ -144,6 +148,11 @@ def summary(n: int, rows: list[dict[str, Any]]) -> dict[str, Any]:
         keys += ["final_heading_error_deg", "map_precision", "map_recall"]
     if n == 3:
         keys.append("explored_fraction")
+        for k in ("missing_unseen", "missing_beside_wall", "missing_elsewhere",
+                  "slam_error_rms_m", "slam_error_max_m"):
+            for r in rows:
+                r[k] = r["details"].get(k)
+            keys.append(k)
     for k in keys:
         out[k] = spread(k)
     return out

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mbotd import messages as m
-from mbotd.bus import BUMPS, TRUE_POSE, QueuePolicy, Subscription
+from mbotd.bus import BUMPS, SLAM_POSE, TRUE_POSE, QueuePolicy, Subscription
 from mbotd.fusion import PoseHistory
 from mbotd.geometry import Pose2
 from mbotd.geometry import wrap_angle as wrap
@@ -80,7 +80,8 @@ class Targets:
 
 class TruthScorer:
     """Keeps the true trajectory and the bump count of a simulated run, and scores an event's
-    result against them. Reads only ``sim/true_pose`` and ``sim/bumps``."""
+    result against them. Reads only ``sim/true_pose`` and ``sim/bumps`` (and ``slam/pose``, to
+    give SLAM's error against the truth over the run)."""
 
     def __init__(self, targets: Targets, footprint_radius: float = 0.1) -> None:
         self.targets = targets
@@ -89,7 +90,10 @@ class TruthScorer:
         self.closest = [math.inf] * len(targets.visits)
         self.bumps = 0
         self.poses = 0
-        self._subs: tuple[Subscription[m.Pose], Subscription[m.Bump]] | None = None
+        self.slam: list[tuple[int, float, float]] = []
+        """(stamp, x, y) of every SLAM pose, for the pose error over the run."""
+        self._subs: tuple[Subscription[m.Pose], Subscription[m.Bump],
+                          Subscription[m.Pose]] | None = None
 
     def add_pose(self, t: int, x: float, y: float, theta: float) -> None:
         self.history.add(t, Pose2(x, y, theta))
@@ -100,18 +104,21 @@ class TruthScorer:
     def _drain(self) -> None:
         if self._subs is None:
             return
-        truth, bumps = self._subs
+        truth, bumps, slam = self._subs
         for _, f in truth.drain():
             self.add_pose(f.t, f.x, f.y, f.theta)
         for _, b in bumps.drain():
             self.bumps = max(self.bumps, b.count)
+        for _, f in slam.drain():
+            self.slam.append((f.t, f.x, f.y))
 
     def task(self) -> Callable[[TaskContext], Coroutine[Any, Any, None]]:
         """The scorer's task: takes every truth frame as it comes."""
 
         async def run(ctx: TaskContext) -> None:
             self._subs = (ctx.bus.subscribe(TRUE_POSE, QueuePolicy.FIFO, 1024, name="scorer"),
-                          ctx.bus.subscribe(BUMPS, QueuePolicy.FIFO, 64, name="scorer"))
+                          ctx.bus.subscribe(BUMPS, QueuePolicy.FIFO, 64, name="scorer"),
+                          ctx.bus.subscribe(SLAM_POSE, QueuePolicy.FIFO, 1024, name="scorer"))
             async for _ in ctx.clock.ticker(0.1):
                 self._drain()
 
@@ -189,6 +196,26 @@ class TruthScorer:
                 score.details["explored_off_walls"] = fig["explored_off_walls"]
                 score.details["map_recall_observed"] = score.map_recall
                 score.map_recall = fig["recall_reachable"]
+                for k in ("missing_unseen", "missing_beside_wall", "missing_elsewhere"):
+                    score.details[k] = fig[k]
+                score.details.update(self.slam_error())
+
+
+    def slam_error(self) -> dict[str, float]:
+        """SLAM's position error against the truth over the run (at each SLAM pose's stamp):
+        ``slam_error_rms_m``, ``slam_error_max_m`` and when the largest was, ``_at_s`` from the
+        first SLAM pose. Empty without SLAM poses inside the true trajectory."""
+        errs: list[tuple[float, int]] = []
+        for t, x, y in self.slam:
+            tp = self.history.at(t)
+            if tp is not None:
+                errs.append((math.hypot(x - tp.x, y - tp.y), t))
+        if not errs:
+            return {}
+        worst, at = max(errs)
+        return {"slam_error_rms_m": round(math.sqrt(sum(e * e for e, _ in errs) / len(errs)), 4),
+                "slam_error_max_m": round(worst, 4),
+                "slam_error_max_at_s": round((at - self.slam[0][0]) / 1e9, 1)}
 
 
 def targets_for(number: int, world: Any, params: Any) -> Targets:
@@ -251,7 +278,11 @@ def exploration_figures(mapped: Any, world: Any, reachable: Any) -> dict[str, fl
     floor occupied). ``explored_off_walls`` (diagnostic): ``explored_fraction`` over the cells
     whose map cell does not touch a world wall's. ``recall_reachable``: the share of the
     world's wall cells (on the map's grid) bordering that space that the map has as walls
-    within one cell.
+    within one cell. ``missing_unseen``, ``missing_beside_wall``, ``missing_elsewhere``: the
+    share of the cells counted that the map does not mark free because its cell is unknown,
+    occupied and touching a world wall's cell (a wall drawn a cell thick, or a centimetre off),
+    or occupied away from the walls (a wall mapped onto the floor: pose error beyond a cell);
+    they add up to ``1 - explored_fraction``.
     """
     import numpy as np
 
@@ -260,7 +291,8 @@ def exploration_figures(mapped: Any, world: Any, reachable: Any) -> dict[str, fl
     ys, xs = np.nonzero(reachable)
     if len(xs) == 0:
         return {"explored_fraction": None, "seen_fraction": None, "explored_off_walls": None,
-                "recall_reachable": None}
+                "recall_reachable": None, "missing_unseen": None, "missing_beside_wall": None,
+                "missing_elsewhere": None}
     wx = world.origin_x + (xs + 0.5) * world.resolution
     wy = world.origin_y + (ys + 0.5) * world.resolution
     mx = np.floor((wx - mapped.origin_x) / mapped.resolution).astype(np.int64)
@@ -281,6 +313,9 @@ def exploration_figures(mapped: Any, world: Any, reachable: Any) -> dict[str, fl
     # occupied when the walls lie on cell borders.
     inner = np.zeros(len(xs), dtype=bool)
     inner[inside] = ~_grow(truth)[my[inside], mx[inside]]
+    occupied = cells & known & ~free
+    shares = {"missing_unseen": (cells & ~known).sum(), "missing_beside_wall":
+              (occupied & ~inner).sum(), "missing_elsewhere": (occupied & inner).sum()}
     n_in = int(inner.sum())
     off_walls = float((free & inner).sum()) / n_in if n_in else None
     space = np.zeros(mapped.log_odds.shape, dtype=bool)
@@ -291,7 +326,8 @@ def exploration_figures(mapped: Any, world: Any, reachable: Any) -> dict[str, fl
     return {"explored_fraction": None if fraction is None else round(fraction, 6),
             "seen_fraction": None if seen is None else round(seen, 6),
             "explored_off_walls": None if off_walls is None else round(off_walls, 6),
-            "recall_reachable": round(float(found.sum()) / n_w, 6) if n_w else None}
+            "recall_reachable": round(float(found.sum()) / n_w, 6) if n_w else None,
+            **{k: round(float(v) / n, 6) if n else None for k, v in shares.items()}}
 
 
 def _grow(mask: Any) -> Any:

@@ -58,13 +58,25 @@ def test_a_complete_map_explores_everything_half_a_map_half(world: OccupancyGrid
     assert fig["explored_fraction"] < 0.97 and fig["seen_fraction"] == pytest.approx(1.0)
     # Away from the walls (the diagnostic) it is all free.
     assert fig["explored_off_walls"] == pytest.approx(1.0)
+    # What is missing is all beside the walls.
+    assert fig["missing_unseen"] == 0 and fig["missing_elsewhere"] == 0
+    assert fig["missing_beside_wall"] == pytest.approx(1 - fig["explored_fraction"], abs=1e-5)
+    # A wall drawn onto the floor away from the walls counts as "elsewhere".
+    ghost = OccupancyGrid(full.log_odds.copy(), full.origin_x, full.origin_y, full.resolution)
+    gx, gy = ghost.world_to_cell(0.0, 0.0)
+    ghost.log_odds[gy - 2:gy + 3, gx] = 100
+    fig = exploration_figures(ghost, world, reach)
+    assert fig["missing_elsewhere"] > 0 and fig["missing_beside_wall"] == 0
+    assert fig["missing_elsewhere"] == pytest.approx(1 - fig["explored_fraction"], abs=1e-5)
     half = OccupancyGrid(full.log_odds.copy(), full.origin_x, full.origin_y, full.resolution)
     half.log_odds[:, 55:] = 0  # east of x = 1.55 m never seen
     fig = exploration_figures(half, world, reach)
     assert 0.3 < fig["explored_fraction"] < 0.7
     assert fig["seen_fraction"] == pytest.approx(fig["explored_fraction"])
     assert 0.3 < fig["recall_reachable"] < 0.75
+    assert fig["missing_unseen"] == pytest.approx(1 - fig["explored_fraction"], abs=1e-5)
     empty = OccupancyGrid(np.zeros_like(full.log_odds), full.origin_x, full.origin_y, 0.05)
     assert exploration_figures(empty, world, reach) == {
         "explored_fraction": 0.0, "seen_fraction": 0.0, "explored_off_walls": 0.0,
-        "recall_reachable": 0.0}
+        "recall_reachable": 0.0, "missing_unseen": 1.0, "missing_beside_wall": 0.0,
+        "missing_elsewhere": 0.0}
