@@ -113,6 +113,28 @@ def test_mazes_are_connected() -> None:
         assert len(m.bfs((0, 0))) == cols * rows
 
 
+def test_random_mazes_for_the_bench(tmp_path: Path) -> None:
+    """bench_events --mazes: each seed its own 8 x 8 maze with loops, the same one every time,
+    written as a world the loader takes, started in an open corridor facing +x."""
+    grids = []
+    for seed in range(4):
+        w = worldgen.random_maze_world(seed)
+        assert w.name == f"maze{seed}" and "8 x 8" in w.description
+        loops = int(w.description.split(": ")[1].split(" loops")[0])
+        assert loops >= 6  # at least as many loops as the shipped event-3 maze
+        again = worldgen.random_maze_world(seed)
+        assert np.array_equal(again.grid.log_odds, w.grid.log_odds)
+        grids.append(w.grid.log_odds)
+        world = load_world(worldgen.write_world(w, tmp_path))
+        assert world.start == (0.0, 0.0, 0.0) and world.clearance(0.0, 0.0) > 0.2
+        assert world.clearance(0.3, 0.0) > 0.2  # the first corridor runs east
+        # 4.4 m of maze plus margins: the shipped event-3 world's size.
+        assert w.grid.log_odds.shape == load_world("event3").grid.log_odds.shape
+    assert not any(np.array_equal(grids[0], g) for g in grids[1:])
+    with pytest.raises(ValueError, match="2 x 2"):
+        worldgen.random_maze_world(0, 1, 8)
+
+
 def test_load_errors_name_the_problem(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="unknown world 'nope'.*event1"):
         load_world("nope")
