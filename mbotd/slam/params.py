@@ -179,6 +179,13 @@ class SensorModelParams:
     """Cells with log-odds above this are obstacles for the distance field."""
     field_refresh_every: int = 1
     """In full SLAM, recompute the field every k scans that changed an occupied cell."""
+    max_scan_turn: float = 0.15
+    """A scan during which odometry turned more than this (rad; 0.15 is 0.8 rad/s at the
+    RPLidar's 5.5 Hz) is not weighed: the cloud follows odometry (the gyro's heading) through
+    a fast spin and the next steadier scan places it. Weighing scans swept through tens of
+    degrees pulled the heading a degree off in the first spin of an event-3 run, and every
+    wall mapped after it with it. 0 weighs every scan. SLAM mode only (localization in a
+    given map weighs every scan), and never the first scan after (re)initialisation."""
 
     def __post_init__(self) -> None:
         _check(self.field in ("point", "cell"), "sensor.field", self.field,
@@ -213,6 +220,8 @@ class SensorModelParams:
                "sensor.obstacle_threshold", self.obstacle_threshold, "an integer in -128..126")
         _check(isinstance(self.field_refresh_every, int) and self.field_refresh_every >= 1,
                "sensor.field_refresh_every", self.field_refresh_every, "an integer >= 1")
+        _check(_finite(self.max_scan_turn) and 0 <= self.max_scan_turn <= 2 * math.pi,
+               "sensor.max_scan_turn", self.max_scan_turn, "an angle in radians in 0..2 pi")
 
 
 @dataclass(frozen=True, slots=True)

@@ -228,6 +228,7 @@ class Slam:
         across the scan, ``pose_end`` on it) when given, else between the two poses."""
         geom = scan_geometry(scan, pose_start, pose_end, track)
         odom = pose_end.pose
+        turn = abs(math.remainder(pose_end.theta - pose_start.theta, 2 * math.pi))
         if self.mode is SlamMode.MAPPING:
             assert self._mapper is not None
             if self._mapping_correction is None:
@@ -254,7 +255,11 @@ class Slam:
         if moved or self._force_sensor:
             self.pf.predict(self._odom_ref, odom)
             self._odom_ref = odom
-            if self._field_has_obstacles and self._field is not None:
+            mst = self.params.sensor.max_scan_turn
+            # Localization in a known map (event 4) weighs every scan: its map is not at stake.
+            steady = (self._force_sensor or mst <= 0 or turn <= mst
+                      or self.mode is not SlamMode.SLAM)
+            if self._field_has_obstacles and self._field is not None and steady:
                 sp = self.params.sensor
                 ex, ey = scored_endpoints(geom, sp.min_range, sp.max_range, sp.beam_stride)
                 beams = int(ex.shape[0])
