@@ -179,13 +179,13 @@ class SensorModelParams:
     """Cells with log-odds above this are obstacles for the distance field."""
     field_refresh_every: int = 1
     """In full SLAM, recompute the field every k scans that changed an occupied cell."""
-    max_scan_turn: float = 0.15
-    """A scan during which odometry turned more than this (rad; 0.15 is 0.8 rad/s at the
-    RPLidar's 5.5 Hz) is not weighed: the cloud follows odometry (the gyro's heading) through
-    a fast spin and the next steadier scan places it. Weighing scans swept through tens of
-    degrees pulled the heading a degree off in the first spin of an event-3 run, and every
-    wall mapped after it with it. 0 weighs every scan. SLAM mode only (localization in a
-    given map weighs every scan), and never the first scan after (re)initialisation."""
+    max_scan_turn: float = 0.0
+    """SLAM mode: a scan during which odometry turned more than this (rad; 0.15 is 0.8 rad/s
+    at the RPLidar's 5.5 Hz) is not weighed, so the cloud follows odometry (the gyro's
+    heading) through a fast spin and the next steadier scan places it. 0 (the default) weighs
+    every scan: in closed loop over event-3 seeds it moved SLAM's error both ways, no better
+    on the whole (docs/events.md). Localization in a given map always weighs every scan, and
+    the first scan after (re)initialisation is always weighed."""
 
     def __post_init__(self) -> None:
         _check(self.field in ("point", "cell"), "sensor.field", self.field,
