@@ -204,3 +204,37 @@ def test_a_still_robot_does_not_sharpen_the_cloud() -> None:
     assert res[0].sensor_updated
     assert not any(r.sensor_updated for r in res[1:])
     assert res[-1].spread == res[0].spread
+
+
+def test_max_scan_turn_skips_the_weighing_of_fast_turning_scans_in_slam_only() -> None:
+    """``sensor.max_scan_turn``: a scan swept through more than that turn is not weighed in
+    SLAM mode (the cloud follows odometry) but still mapped, straight scans are weighed, and
+    localization in a given map weighs every scan."""
+    import dataclasses
+
+    # Straight 1 s, spin in place at 1.5 rad/s (0.27 rad per scan) for 1 s, straight again.
+    path = UnicyclePath(Pose(1.0, 2.0, 0.0), ((1.0, 0.3, 0.0), (1.0, 0.0, 1.5),
+                                               (1.0, 0.3, 0.0)))
+    run = drive(ROOM, path, seed=3, odom_error=False)
+    turns = [abs(math.remainder(b.theta - a.theta, 2 * math.pi)) for a, b in run.odom]
+    fast = [t > 0.15 for t in turns]
+    assert any(fast) and not all(fast[1:])
+    base = SlamParams()
+    params = dataclasses.replace(base, sensor=dataclasses.replace(base.sensor,
+                                                                  max_scan_turn=0.15))
+    slam = Slam(params, np.random.default_rng(0), SlamMode.SLAM,
+                initial_pose=run.truth[0][1].pose)
+    res = replay(slam, run)  # the first scan meets an empty map: nothing to weigh against
+    for r, f in list(zip(res, fast, strict=True))[1:]:
+        assert r.sensor_updated == (not f)
+        assert r.map_updated  # turning scans are still mapped
+    rms, _, _ = errors(res, run)
+    assert rms < 0.03
+    loc = Slam(params, np.random.default_rng(0), SlamMode.LOCALIZATION, grid=ROOM.copy(),
+               initial_pose=run.truth[0][1].pose)
+    assert all(r.sensor_updated for r in replay(loc, run)[1:])
+    # Off (the default): every scan that moved is weighed.
+    assert base.sensor.max_scan_turn == 0
+    plain = replay(Slam(base, np.random.default_rng(0), SlamMode.SLAM,
+                        initial_pose=run.truth[0][1].pose), run)
+    assert all(r.sensor_updated for r in plain[1:])
