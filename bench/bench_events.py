@@ -193,7 +193,9 @@ def main() -> int:
         maze_seeds = seed_list(args.maze_seeds) if args.maze_seeds else list(range(args.mazes))
     except (ValueError, argparse.ArgumentTypeError) as e:
         ap.error(f"--seeds: {e}")
-    if args.mazes < 0 or (args.maze_seeds and args.mazes and len(maze_seeds) != args.mazes):
+    if args.mazes < 0:
+        ap.error(f"--mazes {args.mazes}: expected a number of mazes >= 0")
+    if args.maze_seeds and args.mazes and len(maze_seeds) != args.mazes:
         ap.error(f"--mazes {args.mazes} does not match the {len(maze_seeds)} --maze-seeds")
     if min(args.maze_size) < 2:
         ap.error(f"--maze-size {args.maze_size}: a maze needs at least 2 x 2 cells")
