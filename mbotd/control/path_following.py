@@ -7,6 +7,14 @@ corners are actually visited instead of cut; gentle bends are followed smoothly.
 backwards from the corners and the end with a constant deceleration, so the robot arrives slowly
 at sharp turns and at the goal. When the carrot lies far to the side or behind (the path starts
 behind the robot, or a sharp corner was reached) the robot turns in place first.
+
+The path is what the planner cleared (its robot radius keeps a margin beyond the footprint), so
+the arc the robot is about to drive must stay near it: the carrot is pulled in along the path
+until the pursuit arc to it leaves the path by at most ``max_deviation``. A carrot a lookahead
+ahead round one or two bends makes the arc cut their inside by more than the margin (event 4,
+seed 1088, touched a wall end so between two 45-degree bends); one nearer follows the bends.
+When no carrot at least ``min_lookahead`` ahead keeps the arc that close, the robot turns in
+place towards the nearest one.
 """
 
 from __future__ import annotations
@@ -25,6 +33,10 @@ from mbotd.control.pose_control import Pose
 
 #: Turns within this of ``sharp_turn`` count as not sharp: grid paths turn by exactly 45 degrees.
 _ANGLE_SLACK = 1e-6
+#: Where along the pursuit arc its distance from the path is checked (fractions of its length).
+_ARC_FRACTIONS = np.linspace(1.0 / 12.0, 1.0, 12)
+#: Halvings of the carrot's distance when it is pulled in (0.2 m / 2^6: 3 mm).
+_CARROT_BISECTIONS = 6
 
 
 class FollowState(enum.Enum):
@@ -84,13 +96,19 @@ class FollowerParams:
     beyond the footprint, and a robot starting a path beside a wall end swung into it (event 3,
     seed 1018); 4.5 cm at 40 degrees."""
     rotate_until: float = math.pi / 12
+    max_deviation: float = 0.025
+    """The pursuit arc to the carrot may leave the path by at most this (or by as much as the
+    robot is off the path already, when that is more): the planning radius keeps 5 cm beyond
+    the footprint, and localization error needs the rest."""
+    min_lookahead: float = 0.1
+    """The carrot is never pulled nearer than this (it would steer by noise)."""
     k_rotate: float = 3.0
     min_omega: float = 0.3
 
     def __post_init__(self) -> None:
         positive = ("lookahead", "cruise_speed", "max_omega", "decel", "end_tolerance",
                     "intermediate_tolerance", "heading_tolerance", "sharp_turn",
-                    "full_stop_turn", "k_rotate")
+                    "full_stop_turn", "k_rotate", "max_deviation", "min_lookahead")
         for name in positive:
             value = getattr(self, name)
             if not value > 0.0:
@@ -99,6 +117,8 @@ class FollowerParams:
             raise ValueError(f"FollowerParams.min_speed must be in [0, cruise_speed], got {self}")
         if not 0.0 < self.rotate_until < self.rotate_above <= math.pi:
             raise ValueError("FollowerParams needs 0 < rotate_until < rotate_above <= pi")
+        if self.min_lookahead > self.lookahead:
+            raise ValueError(f"FollowerParams.min_lookahead must be <= lookahead, got {self}")
 
 
 class PathFollower:
@@ -194,13 +214,81 @@ class PathFollower:
         along = float(self._cum[seg]) + min(max(s, 0.0), float(self._len[seg]))
         return t, along, cross
 
-    def _carrot(self, along: float) -> NDArray[np.float64]:
-        """Point ``lookahead`` ahead of ``along``, held at the next unreached sharp corner."""
+    def _carrot_limit(self, along: float) -> float:
+        """Path position ``lookahead`` ahead of ``along``, held at the next unreached sharp
+        corner."""
         limit = float(self._cum[int(self._next_sharp[self._seg + 1])])
-        s = min(along + self.p.lookahead, limit)
+        return min(along + self.p.lookahead, limit)
+
+    def _point(self, s: float) -> tuple[NDArray[np.float64], int]:
+        """The path's point at path position ``s`` and the index of its segment."""
         k = int(np.searchsorted(self._cum, s, side="right")) - 1
         k = min(max(k, 0), len(self._len) - 1)
-        return np.asarray(self._pts[k] + self._dir[k] * (s - float(self._cum[k])))
+        return np.asarray(self._pts[k] + self._dir[k] * (s - float(self._cum[k]))), k
+
+    def _distance_to_path(self, xy: NDArray[np.float64], first: int, last: int
+                          ) -> NDArray[np.float64]:
+        """Distance of each point of ``xy`` ((m, 2)) to segments ``first..last`` of the path."""
+        a = self._pts[first:last + 1]
+        u = self._dir[first:last + 1]
+        rel = xy[:, None, :] - a[None, :, :]
+        t = np.clip((rel * u[None]).sum(axis=2), 0.0, self._len[first:last + 1][None])
+        d = rel - t[:, :, None] * u[None]
+        return np.asarray(np.hypot(d[..., 0], d[..., 1]).min(axis=1))
+
+    def _arc_deviation(self, pose: Pose, carrot: NDArray[np.float64], seg_carrot: int) -> float:
+        """How far the pursuit arc from ``pose`` to ``carrot`` strays from the path between
+        the robot's segment and the carrot's (the largest distance of points along it)."""
+        dx, dy = carrot[0] - pose[0], carrot[1] - pose[1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        x_r, y_r = c * dx + s * dy, -s * dx + c * dy
+        l2 = x_r * x_r + y_r * y_r
+        f = _ARC_FRACTIONS
+        if l2 < 1e-12 or abs(y_r) < 1e-9:
+            px, py = f * x_r, f * y_r
+        else:
+            k = 2.0 * y_r / l2
+            bearing = math.atan2(y_r, x_r)
+            u = f * (2.0 * bearing / k)  # arc length to each sample (2 * bearing / k in all)
+            px, py = np.sin(k * u) / k, (1.0 - np.cos(k * u)) / k
+        xy = np.column_stack((pose[0] + c * px - s * py, pose[1] + s * px + c * py))
+        return float(self._distance_to_path(xy, max(self._seg - 1, 0), seg_carrot).max())
+
+    def _carrot(self, pose: Pose, along: float
+                ) -> tuple[NDArray[np.float64], bool, NDArray[np.float64]]:
+        """The carrot, pulled in until the arc to it keeps near the path; whether the arc to
+        it does (False: even the nearest allowed one strays); and the nearest allowed carrot,
+        which does not depend on the heading (what a turn in place aims at).
+
+        The nearest allowed carrot is ``min_lookahead`` past the robot's nearest point on the
+        path, which may lie before a corner already counted as reached: the carrot then rounds
+        the corner instead of cutting it."""
+        p = self.p
+        s_hi = self._carrot_limit(along)
+        first = max(self._seg - 1, 0)
+        pos = np.array([[pose[0], pose[1]]])
+        rel = pos[0] - self._pts[first:self._seg + 1]
+        u = self._dir[first:self._seg + 1]
+        t = np.clip((rel * u).sum(axis=1), 0.0, self._len[first:self._seg + 1])
+        d = np.hypot(*(rel - t[:, None] * u).T)
+        j = int(np.flatnonzero(d <= d.min() + 1e-3)[-1])  # a path folding back: the later
+        bound = max(p.max_deviation, float(d[j]) + 1e-3)
+        s_lo = min(float(self._cum[first + j] + t[j]) + p.min_lookahead, s_hi)
+        low, k_low = self._point(s_lo)
+        carrot, k = self._point(s_hi)
+        if self._arc_deviation(pose, carrot, k) <= bound:
+            return carrot, True, low
+        if self._arc_deviation(pose, low, k_low) > bound:
+            return low, False, low
+        best = low
+        for _ in range(_CARROT_BISECTIONS):
+            mid = 0.5 * (s_lo + s_hi)
+            pt, k = self._point(mid)
+            if self._arc_deviation(pose, pt, k) <= bound:
+                s_lo, best = mid, pt
+            else:
+                s_hi = mid
+        return best, True, low
 
     def _speed(self, along: float, d_end: float, dt: float) -> float:
         """Fastest speed from which the planned deceleration meets every corner and the end."""
@@ -257,20 +345,35 @@ class PathFollower:
         ):
             return self._finish(pose, dt, cross)
 
-        carrot = self._carrot(along)
-        dx, dy = carrot[0] - pose[0], carrot[1] - pose[1]
+        carrot, keeps_near, nearest = self._carrot(pose, along)
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        x_r, y_r = c * dx + s * dy, -s * dx + c * dy
-        bearing = math.atan2(y_r, x_r)
-        if self._state is FollowState.ROTATING and abs(bearing) < p.rotate_until:
+
+        def bearing_of(pt: NDArray[np.float64]) -> tuple[float, float, float]:
+            dx, dy = pt[0] - pose[0], pt[1] - pose[1]
+            x, y = c * dx + s * dy, -s * dx + c * dy
+            return math.atan2(y, x), x, y
+
+        # Turning in place aims at the nearest carrot: its bearing does not move with the
+        # heading, so the turn settles, and once the robot faces it within rotate_until the arc
+        # to it keeps near the path, so driving does not start another turn. Driving steers at
+        # the farthest carrot whose arc keeps near the path (the nearest one when none does
+        # but the robot faces it anyway).
+        near_bearing, _, _ = bearing_of(nearest)
+        if self._state is FollowState.ROTATING and abs(near_bearing) < p.rotate_until:
             self._state = FollowState.FOLLOWING
-        elif self._state is FollowState.FOLLOWING and abs(bearing) > p.rotate_above:
-            self._state = FollowState.ROTATING
+        if self._state is FollowState.FOLLOWING:
+            if abs(near_bearing) > p.rotate_above:
+                self._state = FollowState.ROTATING
+            elif not keeps_near:
+                carrot = nearest
+                if abs(near_bearing) > p.rotate_until:
+                    self._state = FollowState.ROTATING
         status = FollowStatus(self._state, self._seg, remaining, cross)
         if self._state is FollowState.ROTATING:
-            w = turn_rate(bearing, p.k_rotate, p.min_omega, p.max_omega, dt)
+            w = turn_rate(near_bearing, p.k_rotate, p.min_omega, p.max_omega, dt)
             return FollowCommand(0.0, w, status)
 
+        _, x_r, y_r = bearing_of(carrot)
         v = self._speed(along, d_end, dt)
         l2 = x_r * x_r + y_r * y_r
         curvature = 2.0 * y_r / l2 if l2 > 1e-12 else 0.0

@@ -164,8 +164,66 @@ def test_a_path_starting_50_degrees_off_is_turned_to_not_swung_into_a_wall_end()
         return min(math.hypot(p[0] - 0.25, p[1] - 1.40) for p in poses)
 
     assert closest_to_wall_end(FollowerParams()) > 0.145
-    # The 60-degree threshold of before: contact (the footprint is 0.1 m).
-    assert closest_to_wall_end(FollowerParams(rotate_above=math.pi / 3)) < 0.101
+    # With the 60-degree threshold of before the robot now drives at once, but on an arc the
+    # deviation check keeps near the path: clear of the wall end.
+    assert closest_to_wall_end(FollowerParams(rotate_above=math.pi / 3)) > 0.13
+    # Without that check (the follower of before, as far as this start goes): contact (the
+    # footprint is 0.1 m).
+    assert closest_to_wall_end(FollowerParams(rotate_above=math.pi / 3,
+                                              max_deviation=10.0)) < 0.101
+
+
+# Event 4, seed 1088: westwards at 0.4 m/s along y = 2.11, then two 45-degree bends round the
+# end of a wall (cells x 0.25-0.30, y <= 1.95, and a wall along y 1.90-1.95 to the east) into a
+# corridor going south. The planner's path keeps 0.159 m from the wall end (its radius 0.16).
+BENDS_1088 = np.array([[1.127, 2.105], [0.188, 2.113], [0.088, 2.013], [0.088, 1.288]])
+
+
+def wall_distance_1088(x: float, y: float) -> float:
+    def rect(x0: float, x1: float, y0: float, y1: float) -> float:
+        return math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1))
+
+    return min(rect(0.25, 0.30, 1.35, 1.95), rect(0.30, 1.2, 1.90, 1.95))
+
+
+def test_two_bends_round_a_wall_end_keep_the_margin() -> None:
+    """Event 4, seed 1088: with the carrot a lookahead ahead round both bends, the robot turned
+    in place to it at the first and drove the chord, cutting the bends' inside by 6 cm: it
+    touched the wall end (3 contacts). The carrot is pulled in so the arc keeps within
+    ``max_deviation`` of the path, and the robot passes with the planned clearance less that."""
+    start = (0.536, 2.101, math.radians(178.1))
+    params = FollowerParams(cruise_speed=0.4, end_tolerance=0.015)
+    f = PathFollower(params)
+    f.set_path(BENDS_1088)
+    poses, cmds = run(f, start, limiter=True)
+    assert cmds[-1].status.arrived
+    closest = min(wall_distance_1088(p[0], p[1]) for p in poses)
+    assert closest > 0.159 - params.max_deviation - 0.002
+    deviation = max(distance_to_path(np.array(p[:2]), BENDS_1088) for p in poses)
+    assert deviation <= params.max_deviation + 0.005
+
+
+@pytest.mark.parametrize("heading_deg", [216.0, 200.0, 230.0])
+def test_the_commanded_arc_keeps_near_the_path(heading_deg: float) -> None:
+    """The decision alone: at the first bend of seed 1088 (counted reached 8 cm short, turned
+    towards the path beyond it), the arc commanded stays within ``max_deviation`` of the path
+    for a minimum lookahead, or the robot turns in place. The chord to a carrot a lookahead
+    ahead (what the follower steered at before) strays 4 cm within 0.1 m."""
+    pose = (0.266, 2.110, math.radians(heading_deg))
+    f = PathFollower(FollowerParams(cruise_speed=0.4))
+    f.set_path(BENDS_1088)
+    cmd = f.step(pose, DT)
+    assert cmd.status.segment == 1
+    if cmd.v == 0.0:
+        assert cmd.status.state is FollowState.ROTATING
+        return
+    k = cmd.omega / cmd.v
+    arc = [integrate(pose, 1.0, k, u) for u in np.linspace(0.0, f.p.min_lookahead, 11)]
+    strays = max(distance_to_path(np.array(q[:2]), BENDS_1088) for q in arc)
+    assert strays <= f.p.max_deviation + 2e-3  # the follower checks the arc at 12 points
+    chord = [integrate(pose, 1.0, 0.0, u) for u in np.linspace(0.0, 0.1, 11)]
+    if heading_deg == 216.0:
+        assert max(distance_to_path(np.array(q[:2]), BENDS_1088) for q in chord) > 0.04
 
 
 def test_single_waypoint_and_no_heading() -> None:
