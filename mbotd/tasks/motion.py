@@ -71,6 +71,12 @@ class MotionParams:
                                                                   "count a corner as "
                                                                   "reached, m",
                                                                   "range": (0.01, 1.0)})
+    max_deviation: float = field(default=0.025, metadata={"help": "the pursuit arc to the "
+                                                          "carrot may leave the path by at "
+                                                          "most this (the carrot is pulled "
+                                                          "in, else the robot turns in "
+                                                          "place), m",
+                                                          "range": (0.005, 0.5)})
     heading_tolerance_deg: float = field(default=3.0, metadata={"help": "final heading "
                                                                 "tolerance, deg",
                                                                 "range": (0.1, 45.0)})
@@ -109,6 +115,8 @@ class MotionParams:
             decel=min(self.max_decel, 0.6 * self.max_decel + 0.2),
             end_tolerance=self.end_tolerance,
             intermediate_tolerance=self.intermediate_tolerance,
+            max_deviation=self.max_deviation,
+            min_lookahead=min(0.1, self.lookahead),
             heading_tolerance=math.radians(self.heading_tolerance_deg),
         )
 
