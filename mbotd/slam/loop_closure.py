@@ -11,7 +11,9 @@ The search itself is branch and bound (:mod:`mbotd.slam.bnb_kernels`) at the sub
 resolution, with the acceptance score as the initial bound, so a window with nothing good in
 it is rejected after a handful of coarse candidates. The best candidate is then refined by
 the front end's Gauss-Newton (:func:`~mbotd.slam.scan_matcher.refine_pose`), and accepted
-when its mean match-field value reaches ``graph.loop_min_score``.
+when its mean match-field value reaches ``graph.loop_min_score`` and agrees with the current
+estimate (:func:`gate`): a score says the scan fits *a* place in the window, not that it is the
+right one (a corridor's stretch a few decimetres along its axis fits as well).
 """
 
 from __future__ import annotations
@@ -53,6 +55,36 @@ class Search:
     match: Match | None
     """The refined match when the search found anything above the bound."""
     accepted: bool
+    mahalanobis2: float = math.nan
+    """The match's squared Mahalanobis distance from the guess (:func:`gate`); NaN when no
+    match was refined."""
+
+
+def estimate_sigmas(d: float, p: GraphParams) -> tuple[float, float]:
+    """(translation, heading) std of the current estimate of a node relative to a submap
+    ``d`` metres of path away from it (or from the last closure tying the two).
+
+    The graph knows each step no worse than odometry does (a sequential edge's std is capped
+    at ``odometry_sigma_per_m`` per metre, in translation and heading), and odometry's error
+    is mostly systematic (a wheel's scale, a gyro's bias), so the worst case adds up
+    linearly: ``k d`` in heading, and in translation ``k d`` along the path plus the heading
+    error swept across it, ``k d^2 / 2`` (``k = odometry_sigma_per_m``)."""
+    k = p.odometry_sigma_per_m
+    return k * d + 0.5 * k * d * d, k * d
+
+
+def gate(guess: Pose2, match: Match, d: float, p: GraphParams) -> float:
+    """Squared Mahalanobis distance of ``match`` (submap frame) from ``guess``, against the
+    match's covariance plus :func:`estimate_sigmas` of ``d``: a closure is accepted when it
+    is at most ``graph.loop_gate_chi2`` (chi-square, 3 degrees of freedom)."""
+    sxy, sth = estimate_sigmas(d, p)
+    cov = np.asarray(match.cov, dtype=np.float64) + np.diag([sxy * sxy, sxy * sxy, sth * sth])
+    nu = np.array([match.pose.x - guess.x, match.pose.y - guess.y,
+                   math.remainder(match.pose.theta - guess.theta, 2.0 * math.pi)])
+    try:
+        return float(nu @ np.linalg.solve(cov, nu))
+    except np.linalg.LinAlgError:
+        return math.inf
 
 
 def windows(d: float, p: GraphParams) -> tuple[float, float]:
@@ -88,5 +120,6 @@ def search(submap: Submap, node: int, px: F64, py: F64, guess: Pose2, d: float,
     m = refine_pose(submap.refine_field(), px, py, start, p,
                     float(out[3]) / (255.0 * max(n, 1)),
                     grid=submap.grid)
-    ok = m.score >= p.loop_min_score
-    return Search(node, submap.index, lin, ang, int(cand), m, ok)
+    m2 = gate(guess, m, d, p)
+    ok = m.score >= p.loop_min_score and m2 <= p.loop_gate_chi2
+    return Search(node, submap.index, lin, ang, int(cand), m, ok, m2)
