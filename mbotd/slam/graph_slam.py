@@ -42,7 +42,7 @@ import numpy.typing as npt
 from mbotd.errors import UserError
 from mbotd.geometry import Pose2, compose, relative
 from mbotd.maps import OccupancyGrid
-from mbotd.slam.loop_closure import Search, pyramid_depth, search
+from mbotd.slam.loop_closure import Candidate, Search, agreeing, pyramid_depth, search
 from mbotd.slam.params import SlamParams
 from mbotd.slam.pose_graph import Edge, Optimized, optimize
 from mbotd.slam.scan import (
@@ -160,12 +160,17 @@ class BackendJob:
             for s in range(len(self.submaps)):
                 via[s] = min(via[s], _gap_iv(dist_of[c.submap], dist_of[s]) - dc)
 
-        for c in self.closures:
-            if c.submap < len(self.submaps):
-                tie(c)
+        def retie() -> None:
+            via[:] = [math.inf] * len(self.submaps)
+            for c in [*self.closures, *new]:
+                if c.submap < len(self.submaps):
+                    tie(c)
+
+        retie()
         for j in self.query:
             node = self.nodes[j]
             gj = Pose2(*est[j])
+            found: list[tuple[Closure, Candidate]] = []
             for s, sm in enumerate(self.submaps):
                 a, b = self.submap_nodes[s]
                 if a <= j <= b:
@@ -188,8 +193,12 @@ class BackendJob:
                     z = compose(offset, res.match.pose)
                     c = Closure(j, s, res.match.score,
                                 Edge(anchor, j, z, res.match.cov, robust=True))
-                    new.append(c)
-                    tie(c)
+                    found.append((c, Candidate(gs, res.match, d)))
+                    tie(c)  # tentatively: the node's next searches use the tie
+            agree = agreeing([k for _, k in found], g)
+            new.extend(c for (c, _), ok in zip(found, agree, strict=True) if ok)
+            if not all(agree):
+                retie()
         if not new:
             return BackendResult(self.index, tuple(searches), (), (), None, math.nan)
         t0 = timer() if timer is not None else math.nan

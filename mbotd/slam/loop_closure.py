@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mbotd.geometry import Pose2
+from mbotd.geometry import Pose2, compose
 from mbotd.slam.bnb_kernels import branch_and_bound
 from mbotd.slam.params import GraphParams
 from mbotd.slam.scan_matcher import Match, angular_step, known_points, refine_pose
@@ -123,3 +123,49 @@ def search(submap: Submap, node: int, px: F64, py: F64, guess: Pose2, d: float,
     m2 = gate(guess, m, d, p)
     ok = m.score >= p.loop_min_score and m2 <= p.loop_gate_chi2
     return Search(node, submap.index, lin, ang, int(cand), m, ok, m2)
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """An accepted search of one node, with what the consistency check needs."""
+
+    submap_pose: Pose2
+    """The submap frame's pose in the global frame by the current graph."""
+    match: Match
+    d: float
+    """Path (m) between the node and the submap, or via the last tie (as for the window)."""
+
+
+def consistent(c1: Candidate, c2: Candidate, p: GraphParams) -> bool:
+    """Whether two closures of the same node, into different submaps, agree on where the node
+    is: the global poses they imply differ by at most ``graph.loop_gate_chi2`` (squared
+    Mahalanobis) against both matches' covariances (rotated to the global frame) plus the
+    estimate's uncertainty between the two submaps, bounded by the sum of each one's
+    :func:`estimate_sigmas` to the node (the triangle inequality: the worst case)."""
+    g1 = compose(c1.submap_pose, c1.match.pose)
+    g2 = compose(c2.submap_pose, c2.match.pose)
+    cov = np.zeros((3, 3), dtype=np.float64)
+    for c in (c1, c2):
+        r = np.eye(3)
+        cs, sn = math.cos(c.submap_pose.theta), math.sin(c.submap_pose.theta)
+        r[0, 0], r[0, 1], r[1, 0], r[1, 1] = cs, -sn, sn, cs
+        cov += r @ np.asarray(c.match.cov, dtype=np.float64) @ r.T
+    s1, t1 = estimate_sigmas(c1.d, p)
+    s2, t2 = estimate_sigmas(c2.d, p)
+    cov += np.diag([(s1 + s2) ** 2, (s1 + s2) ** 2, (t1 + t2) ** 2])
+    nu = np.array([g1.x - g2.x, g1.y - g2.y, math.remainder(g1.theta - g2.theta, 2 * math.pi)])
+    try:
+        return float(nu @ np.linalg.solve(cov, nu)) <= p.loop_gate_chi2
+    except np.linalg.LinAlgError:
+        return False
+
+
+def agreeing(cands: list[Candidate], p: GraphParams) -> list[bool]:
+    """Which of one node's closures to keep: each must agree (:func:`consistent`) with at
+    least half of the others. One closure alone stands (it passed :func:`gate`); two that
+    disagree are both dropped, as nothing says which is right."""
+    n = len(cands)
+    if n < 2:
+        return [True] * n
+    agree = [[i == k or consistent(cands[i], cands[k], p) for k in range(n)] for i in range(n)]
+    return [2 * (sum(agree[i]) - 1) >= n - 1 for i in range(n)]

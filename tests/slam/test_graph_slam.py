@@ -198,9 +198,6 @@ def _ate(est: np.ndarray, tru: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((est[:, :2] - tru[:, :2]) ** 2, axis=1))))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 target not met yet: the loop closes and ATE "
-                   "is 2.94 cm (odometry 0.65 m), but 2 of 416 closures are off the true "
-                   "relative pose by more than 10 cm (25 cm at score 0.622, 17 cm at 0.736)")
 def test_a_long_loop_with_drifting_odometry_closes() -> None:
     world = _ring_world()
     slam, est, tru, odom = _run(world, _ring_path(1.25), seed=3)
