@@ -422,7 +422,8 @@ class GraphParams:
     estimate can have lost over the path since the place was last tied to the graph
     (``odometry_sigma_per_m``). A corridor's look-alike stretch a few decimetres along its
     axis scores as well as the right place, but disagrees with an estimate that is sure to
-    a few cm. ``inf`` disables the gate."""
+    a few cm. The same value bounds the agreement of one node's closures into several
+    submaps (:func:`~mbotd.slam.loop_closure.agreeing`). A huge value (1e9) disables both."""
     optimize_every: int = 15
     """Backend cadence in nodes: loop-closure search of the new nodes, then an optimization
     when a closure was added. Fixed points of the scan sequence, so a replay repeats them."""
@@ -468,8 +469,8 @@ class GraphParams:
                "'cells' or 'pieces'")
         _check(_finite(self.rematch_below) and 0 <= self.rematch_below <= 1,
                "graph.rematch_below", self.rematch_below, "a score in [0, 1] (0 disables)")
-        _check(not math.isnan(self.loop_gate_chi2) and self.loop_gate_chi2 > 0,
-               "graph.loop_gate_chi2", self.loop_gate_chi2, "a positive number (inf disables)")
+        _check(_finite(self.loop_gate_chi2) and self.loop_gate_chi2 > 0,
+               "graph.loop_gate_chi2", self.loop_gate_chi2, "a positive number")
         _check(_finite(self.loop_min_score) and 0 < self.loop_min_score <= 1,
                "graph.loop_min_score", self.loop_min_score, "a score in (0, 1]")
 
