@@ -15,7 +15,8 @@ matched against a submap that has seen a good stretch of the surroundings.
 ``graph.optimize_every`` nodes the front end cuts a job: a snapshot of the nodes, the edges
 and the finished submaps (immutable), and the nodes to search. The job searches every
 ``graph.loop_search_every``-th new node against the finished submaps around it
-(:mod:`mbotd.slam.loop_closure`), adds the accepted closures and, when it added any, optimizes
+(:mod:`mbotd.slam.loop_closure`), keeps a node's accepted closures that agree with most of
+its others (:func:`~mbotd.slam.loop_closure.agreeing`), adds them and, when it added any, optimizes
 the whole graph (:mod:`mbotd.slam.pose_graph`, gtsam). Closures that still disagree after the
 optimization by more than ``graph.loop_max_residual_sigmas`` are dropped and the graph is
 optimized once more. :meth:`GraphSlam.apply` installs the result: the optimized global pose
