@@ -15,7 +15,8 @@ matched against a submap that has seen a good stretch of the surroundings.
 ``graph.optimize_every`` nodes the front end cuts a job: a snapshot of the nodes, the edges
 and the finished submaps (immutable), and the nodes to search. The job searches every
 ``graph.loop_search_every``-th new node against the finished submaps around it
-(:mod:`mbotd.slam.loop_closure`), adds the accepted closures and, when it added any, optimizes
+(:mod:`mbotd.slam.loop_closure`), keeps a node's accepted closures that agree with most of
+its others (:func:`~mbotd.slam.loop_closure.agreeing`), adds them and, when it added any, optimizes
 the whole graph (:mod:`mbotd.slam.pose_graph`, gtsam). Closures that still disagree after the
 optimization by more than ``graph.loop_max_residual_sigmas`` are dropped and the graph is
 optimized once more. :meth:`GraphSlam.apply` installs the result: the optimized global pose
@@ -42,7 +43,7 @@ import numpy.typing as npt
 from mbotd.errors import UserError
 from mbotd.geometry import Pose2, compose, relative
 from mbotd.maps import OccupancyGrid
-from mbotd.slam.loop_closure import Search, pyramid_depth, search
+from mbotd.slam.loop_closure import Candidate, Search, agreeing, pyramid_depth, search
 from mbotd.slam.params import SlamParams
 from mbotd.slam.pose_graph import Edge, Optimized, optimize
 from mbotd.slam.scan import (
@@ -160,12 +161,17 @@ class BackendJob:
             for s in range(len(self.submaps)):
                 via[s] = min(via[s], _gap_iv(dist_of[c.submap], dist_of[s]) - dc)
 
-        for c in self.closures:
-            if c.submap < len(self.submaps):
-                tie(c)
+        def retie() -> None:
+            via[:] = [math.inf] * len(self.submaps)
+            for c in [*self.closures, *new]:
+                if c.submap < len(self.submaps):
+                    tie(c)
+
+        retie()
         for j in self.query:
             node = self.nodes[j]
             gj = Pose2(*est[j])
+            found: list[tuple[Closure, Candidate]] = []
             for s, sm in enumerate(self.submaps):
                 a, b = self.submap_nodes[s]
                 if a <= j <= b:
@@ -188,8 +194,12 @@ class BackendJob:
                     z = compose(offset, res.match.pose)
                     c = Closure(j, s, res.match.score,
                                 Edge(anchor, j, z, res.match.cov, robust=True))
-                    new.append(c)
-                    tie(c)
+                    found.append((c, Candidate(gs, res.match, d)))
+                    tie(c)  # tentatively: the node's next searches use the tie
+            agree = agreeing([k for _, k in found], g)
+            new.extend(c for (c, _), ok in zip(found, agree, strict=True) if ok)
+            if not all(agree):
+                retie()
         if not new:
             return BackendResult(self.index, tuple(searches), (), (), None, math.nan)
         t0 = timer() if timer is not None else math.nan

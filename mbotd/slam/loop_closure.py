@@ -11,7 +11,9 @@ The search itself is branch and bound (:mod:`mbotd.slam.bnb_kernels`) at the sub
 resolution, with the acceptance score as the initial bound, so a window with nothing good in
 it is rejected after a handful of coarse candidates. The best candidate is then refined by
 the front end's Gauss-Newton (:func:`~mbotd.slam.scan_matcher.refine_pose`), and accepted
-when its mean match-field value reaches ``graph.loop_min_score``.
+when its mean match-field value reaches ``graph.loop_min_score`` and agrees with the current
+estimate (:func:`gate`): a score says the scan fits *a* place in the window, not that it is the
+right one (a corridor's stretch a few decimetres along its axis fits as well).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mbotd.geometry import Pose2
+from mbotd.geometry import Pose2, compose
 from mbotd.slam.bnb_kernels import branch_and_bound
 from mbotd.slam.params import GraphParams
 from mbotd.slam.scan_matcher import Match, angular_step, known_points, refine_pose
@@ -53,6 +55,36 @@ class Search:
     match: Match | None
     """The refined match when the search found anything above the bound."""
     accepted: bool
+    mahalanobis2: float = math.nan
+    """The match's squared Mahalanobis distance from the guess (:func:`gate`); NaN when no
+    match was refined."""
+
+
+def estimate_sigmas(d: float, p: GraphParams) -> tuple[float, float]:
+    """(translation, heading) std of the current estimate of a node relative to a submap
+    ``d`` metres of path away from it (or from the last closure tying the two).
+
+    The graph knows each step no worse than odometry does (a sequential edge's std is capped
+    at ``odometry_sigma_per_m`` per metre, in translation and heading), and odometry's error
+    is mostly systematic (a wheel's scale, a gyro's bias), so the worst case adds up
+    linearly: ``k d`` in heading, and in translation ``k d`` along the path plus the heading
+    error swept across it, ``k d^2 / 2`` (``k = odometry_sigma_per_m``)."""
+    k = p.odometry_sigma_per_m
+    return k * d + 0.5 * k * d * d, k * d
+
+
+def gate(guess: Pose2, match: Match, d: float, p: GraphParams) -> float:
+    """Squared Mahalanobis distance of ``match`` (submap frame) from ``guess``, against the
+    match's covariance plus :func:`estimate_sigmas` of ``d``: a closure is accepted when it
+    is at most ``graph.loop_gate_chi2`` (chi-square, 3 degrees of freedom)."""
+    sxy, sth = estimate_sigmas(d, p)
+    cov = np.asarray(match.cov, dtype=np.float64) + np.diag([sxy * sxy, sxy * sxy, sth * sth])
+    nu = np.array([match.pose.x - guess.x, match.pose.y - guess.y,
+                   math.remainder(match.pose.theta - guess.theta, 2.0 * math.pi)])
+    try:
+        return float(nu @ np.linalg.solve(cov, nu))
+    except np.linalg.LinAlgError:
+        return math.inf
 
 
 def windows(d: float, p: GraphParams) -> tuple[float, float]:
@@ -88,5 +120,52 @@ def search(submap: Submap, node: int, px: F64, py: F64, guess: Pose2, d: float,
     m = refine_pose(submap.refine_field(), px, py, start, p,
                     float(out[3]) / (255.0 * max(n, 1)),
                     grid=submap.grid)
-    ok = m.score >= p.loop_min_score
-    return Search(node, submap.index, lin, ang, int(cand), m, ok)
+    m2 = gate(guess, m, d, p)
+    ok = m.score >= p.loop_min_score and m2 <= p.loop_gate_chi2
+    return Search(node, submap.index, lin, ang, int(cand), m, ok, m2)
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """An accepted search of one node, with what the consistency check needs."""
+
+    submap_pose: Pose2
+    """The submap frame's pose in the global frame by the current graph."""
+    match: Match
+    d: float
+    """Path (m) between the node and the submap, or via the last tie (as for the window)."""
+
+
+def consistent(c1: Candidate, c2: Candidate, p: GraphParams) -> bool:
+    """Whether two closures of the same node, into different submaps, agree on where the node
+    is: the global poses they imply differ by at most ``graph.loop_gate_chi2`` (squared
+    Mahalanobis) against both matches' covariances (rotated to the global frame) plus the
+    estimate's uncertainty between the two submaps, bounded by the sum of each one's
+    :func:`estimate_sigmas` to the node (the triangle inequality: the worst case)."""
+    g1 = compose(c1.submap_pose, c1.match.pose)
+    g2 = compose(c2.submap_pose, c2.match.pose)
+    cov = np.zeros((3, 3), dtype=np.float64)
+    for c in (c1, c2):
+        r = np.eye(3)
+        cs, sn = math.cos(c.submap_pose.theta), math.sin(c.submap_pose.theta)
+        r[0, 0], r[0, 1], r[1, 0], r[1, 1] = cs, -sn, sn, cs
+        cov += r @ np.asarray(c.match.cov, dtype=np.float64) @ r.T
+    s1, t1 = estimate_sigmas(c1.d, p)
+    s2, t2 = estimate_sigmas(c2.d, p)
+    cov += np.diag([(s1 + s2) ** 2, (s1 + s2) ** 2, (t1 + t2) ** 2])
+    nu = np.array([g1.x - g2.x, g1.y - g2.y, math.remainder(g1.theta - g2.theta, 2 * math.pi)])
+    try:
+        return float(nu @ np.linalg.solve(cov, nu)) <= p.loop_gate_chi2
+    except np.linalg.LinAlgError:
+        return False
+
+
+def agreeing(cands: list[Candidate], p: GraphParams) -> list[bool]:
+    """Which of one node's closures to keep: each must agree (:func:`consistent`) with at
+    least half of the others. One closure alone stands (it passed :func:`gate`); two that
+    disagree are both dropped, as nothing says which is right."""
+    n = len(cands)
+    if n < 2:
+        return [True] * n
+    agree = [[i == k or consistent(cands[i], cands[k], p) for k in range(n)] for i in range(n)]
+    return [2 * (sum(agree[i]) - 1) >= n - 1 for i in range(n)]
