@@ -403,12 +403,15 @@ class GraphSlam:
                                     min_spacing=g.match_tangent_min_spacing_cells
                                     * self.resolution)
                 prior = cov if g.refine_odometry_prior else None
+                known = target.grid if g.refine_known_cells else None
                 m: Match = match_scan(target.field, px, py, seed, min(lin, 1.0),
-                                      min(ang, 0.6), g, tangents=tan, prior_cov=prior)
+                                      min(ang, 0.6), g, tangents=tan, prior_cov=prior,
+                                      refine_grid=known)
                 if m.score < g.rematch_below:
                     wide = match_scan(target.field, px, py, seed, g.rematch_linear_m,
                                       g.rematch_angular_rad, g,
-                                      angular_step_rad=g.rematch_angular_step, tangents=tan)
+                                      angular_step_rad=g.rematch_angular_step, tangents=tan,
+                                      refine_grid=known)
                     self.stats.rematched += 1
                     if wide.score > m.score:
                         m = wide

@@ -346,6 +346,12 @@ class GraphParams:
     """...when its neighbours lie further apart than this many grid cells on average: a
     wall sampled more densely than the grid is mapped solid, and only a sparser one is a
     dotted line in the submap; 0 lets every straight piece slide."""
+    refine_known_cells: bool = True
+    """The front end refines a match with only the points on cells its submap has observed
+    (at the correlative search's optimum; the search uses every point): a point on a part of
+    a wall the submap has not mapped yet is otherwise pulled back onto the wall's mapped
+    end, and with the robot driving on, those pulls all turn the scan the same way (see
+    :func:`mbotd.slam.scan_matcher.match_scan`)."""
     refine_odometry_prior: bool = False
     """The front end's refinement is pulled to the odometry's prediction by odometry's own
     Gaussian (``odometry_sigma_*``, in the units of the match cost, see

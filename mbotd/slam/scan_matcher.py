@@ -26,6 +26,9 @@ from mbotd.slam.params import GraphParams
 
 F64 = npt.NDArray[np.float64]
 
+MIN_REFINE_POINTS = 10
+"""Fewer points on observed cells than this: the refinement keeps all of them."""
+
 
 @dataclass(frozen=True, slots=True)
 class Match:
@@ -113,6 +116,21 @@ def scan_tangents(px: F64, py: F64, tolerance: float, half: int = 2,
     return tx, ty
 
 
+def known_mask(grid: OccupancyGrid, pose: Pose2, px: F64, py: F64) -> npt.NDArray[np.bool_]:
+    """Per point, whether placed at ``pose`` it falls in a cell ``grid`` has observed."""
+    keep = np.zeros(px.shape, dtype=np.bool_)
+    if px.size == 0:
+        return keep
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    inv = 1.0 / grid.resolution
+    ix = np.floor((pose.x + c * px - s * py - grid.origin_x) * inv).astype(np.int64)
+    iy = np.floor((pose.y + s * px + c * py - grid.origin_y) * inv).astype(np.int64)
+    h, w = grid.log_odds.shape
+    ok = (ix >= 0) & (iy >= 0) & (ix < w) & (iy < h)
+    keep[ok] = grid.log_odds[iy[ok], ix[ok]] != 0
+    return keep
+
+
 def known_points(grid: OccupancyGrid, pose: Pose2, px: F64, py: F64) -> tuple[F64, F64]:
     """The points that, placed at ``pose``, fall in cells ``grid`` has observed.
 
@@ -122,16 +140,7 @@ def known_points(grid: OccupancyGrid, pose: Pose2, px: F64, py: F64) -> tuple[F6
     So only points that land on observed cells at the starting pose are matched; the set stays
     fixed during the refinement, so the cost stays smooth.
     """
-    if px.size == 0:
-        return px, py
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
-    inv = 1.0 / grid.resolution
-    ix = np.floor((pose.x + c * px - s * py - grid.origin_x) * inv).astype(np.int64)
-    iy = np.floor((pose.y + s * px + c * py - grid.origin_y) * inv).astype(np.int64)
-    h, w = grid.log_odds.shape
-    ok = (ix >= 0) & (iy >= 0) & (ix < w) & (iy < h)
-    keep = np.zeros(px.shape, dtype=np.bool_)
-    keep[ok] = grid.log_odds[iy[ok], ix[ok]] != 0
+    keep = known_mask(grid, pose, px, py)
     return np.ascontiguousarray(px[keep]), np.ascontiguousarray(py[keep])
 
 
@@ -139,17 +148,30 @@ def match_scan(field: LikelihoodField, px: F64, py: F64, seed: Pose2, linear_win
                angular_window: float, p: GraphParams, grid: OccupancyGrid | None = None,
                angular_step_rad: float | None = None,
                tangents: tuple[F64, F64] | None = None,
-               prior_cov: F64 | None = None) -> Match:
+               prior_cov: F64 | None = None,
+               refine_grid: OccupancyGrid | None = None) -> Match:
     """Best pose of the scan near ``seed`` in the submap whose match field is ``field``
     (and whose grid, when given, says which cells are observed: :func:`known_points`).
     ``tangents`` (:func:`scan_tangents`, not with ``grid``): points on straight pieces of
     the scan keep, along their piece, where the seed puts them. ``prior_cov``: the
-    odometry's covariance of the seed (3 x 3, diagonal used), the refinement's prior."""
+    odometry's covariance of the seed (3 x 3, diagonal used), the refinement's prior.
+
+    ``refine_grid`` (the submap's grid, not with ``grid``): every point takes part in the
+    correlative search, but only those on cells the submap has observed at the search's
+    best pose are refined. A point on a wall the submap has not mapped yet (a robot driving
+    on sees more of every wall ahead) lies in an unknown cell, and within a few sigma of
+    the mapped end of its wall it is pulled back along the wall onto that end: the pulls
+    of the points ahead all turn the scan the same way. Measured on an event-2 recording
+    (submaps built at the true poses, refinement started at the truth): the first ten node
+    steps were 0.16 degrees off on average, all but two with the same sign, and 0.04 with
+    the unknown cells' points left out. The search keeps them: at its whole-cell optimum
+    they score nothing, and dropping them at the seed (before the search) loses a turning
+    robot's newly seen walls (MIT CSAIL 0.25 m)."""
     res = field.resolution
     if tangents is not None and grid is not None:
         raise ValueError("tangents and grid exclude each other")
     ax, ay = (px, py) if grid is None else known_points(grid, seed, px, py)
-    if ax.shape[0] >= 10:
+    if ax.shape[0] >= MIN_REFINE_POINTS:
         px, py = ax, ay
     n_lin = max(0, int(math.ceil(linear_window / res)))
     step = angular_step(px, py, res, p.search_angular_step_max) if angular_step_rad is None \
@@ -162,6 +184,16 @@ def match_scan(field: LikelihoodField, px: F64, py: F64, seed: Pose2, linear_win
                        float(seed.x), float(seed.y), float(seed.theta), n_lin, n_ang, step,
                        sig_l, sig_a, out)
     best = Pose2(float(out[0]), float(out[1]), float(out[2]))
+    if refine_grid is not None and grid is None:
+        # Only the points on observed cells at the search's optimum (within a cell of the
+        # match) are refined: see the docstring.
+        keep = known_mask(refine_grid, best, px, py)
+        if int(keep.sum()) >= MIN_REFINE_POINTS and not bool(keep.all()):
+            px = np.ascontiguousarray(px[keep])
+            py = np.ascontiguousarray(py[keep])
+            if tangents is not None:
+                tangents = (np.ascontiguousarray(tangents[0][keep]),
+                            np.ascontiguousarray(tangents[1][keep]))
     return refine_pose(field, px, py, best, p, float(out[3]), target=seed, grid=grid,
                        tangents=tangents, prior_cov=prior_cov)
 
@@ -177,7 +209,7 @@ def refine_pose(field: LikelihoodField, px: F64, py: F64, start: Pose2, p: Graph
     tg = start if target is None else target
     if grid is not None:
         ax, ay = known_points(grid, start, px, py)
-        if ax.shape[0] >= 10:
+        if ax.shape[0] >= MIN_REFINE_POINTS:
             px, py = ax, ay
     if tangents is None or tangents[0].shape[0] != px.shape[0]:
         tan_x = tan_y = np.zeros(px.shape[0], dtype=np.float64)

@@ -293,3 +293,48 @@ def test_the_published_map_puts_hits_behind_the_faces_and_leaves_matching_alone(
     assert tight.precision > loose.precision
     assert map_precision_recall(deep, world).recall \
         >= map_precision_recall(plain, world).recall - 0.01
+
+
+def test_points_on_walls_the_submap_has_not_mapped_do_not_turn_the_match() -> None:
+    """A robot that drives on sees more of the walls ahead than its submap holds (pillars'
+    sides come out of their shadows); a point on such a part lies in an unknown cell and,
+    near the mapped end of its wall, is pulled back onto it, and those pulls turn the scan.
+    The refinement uses only the points on observed cells, so a scan taken 10 cm ahead of
+    the submap's one matches without that heading error."""
+    from mbotd.slam.scan import scan_geometry, scored_endpoints
+
+    pillars = [(0.4 + 0.9 * i + 0.13 * (j % 2), 0.4 + 0.9 * j,
+                0.65 + 0.9 * i + 0.13 * (j % 2), 0.65 + 0.9 * j)
+               for i in range(6) for j in range(4)]
+    world = box_world(6.0, 4.0, 0.05, boxes=pillars, margin_m=0.5)
+    rng = np.random.default_rng(3)
+
+    def geometry(p: Pose) -> object:
+        sc = simulate_scan(world, UnicyclePath(p, ((1.0, 0.0, 0.0),)), 0, 1, 360,
+                           max_range=12.0, range_noise=0.005, rng=rng)
+        sp = StampedPose(0, p.x, p.y, p.theta)
+        return scan_geometry(sc, sp, sp)
+
+    g = GraphParams()
+    known, every = [], []
+    while len(known) < 30:
+        start = Pose(rng.uniform(0.6, 5.1), rng.uniform(0.5, 3.5), rng.uniform(-math.pi, math.pi))
+        if world.log_odds[int((start.y + 0.5) / 0.05), int((start.x + 0.5) / 0.05)] > 0:
+            continue
+        sm = Submap(0, 0, Pose(start.x, start.y, 0.0), 10.0, 0.05,
+                    MappingParams(max_range=2.5), 0.05, 0, True)
+        sm.insert(0, geometry(start), relative(sm.frame, start))
+        sm.refresh_field()
+        probe = compose(start, Pose(0.1, 0.0, 0.0))
+        ex, ey = scored_endpoints(geometry(probe), 0.15, 1.5, 1)  # type: ignore[arg-type]
+        px = np.ascontiguousarray(ex, dtype=np.float64)
+        py = np.ascontiguousarray(ey, dtype=np.float64)
+        seed = relative(sm.frame, probe)
+        m = match_scan(sm.field, px, py, seed, 0.1, 0.035, g, refine_grid=sm.grid)
+        known.append(m.pose.theta - seed.theta)
+        every.append(match_scan(sm.field, px, py, seed, 0.1, 0.035, g).pose.theta
+                     - seed.theta)
+    rms_known = math.degrees(math.sqrt(float(np.mean(np.square(known)))))
+    rms_every = math.degrees(math.sqrt(float(np.mean(np.square(every)))))
+    assert rms_known < 0.12, (rms_known, rms_every)
+    assert rms_every > 1.5 * rms_known, "the unmapped parts must pull for this to test"
