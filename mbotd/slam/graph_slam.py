@@ -402,7 +402,8 @@ class GraphSlam:
                 tan = scan_tangents(px, py, g.match_tangent_tolerance_m,
                                     min_spacing=g.match_tangent_min_spacing_cells
                                     * self.resolution)
-                prior = cov if g.refine_odometry_prior else None
+                prior = cov if g.refine_odometry_prior or g.refine_odometry_prior_heading \
+                    else None
                 known = target.grid if g.refine_known_cells else None
                 m: Match = match_scan(target.field, px, py, seed, min(lin, 1.0),
                                       min(ang, 0.6), g, tangents=tan, prior_cov=prior,

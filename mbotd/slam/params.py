@@ -362,8 +362,11 @@ class GraphParams:
     odometry is centimetres off where the scans are sure) and event 2 3.3 -> 3.8 cm, so
     off."""
     refine_odometry_prior_heading: bool = False
-    """...and its heading too (else ``refine_rotation_weight``): wheel odometry's heading is
-    the least trustworthy part in fast turns, and a scan's heading is rarely degenerate."""
+    """...its heading too (else ``refine_rotation_weight``; also without
+    ``refine_odometry_prior``, a heading prior alone): wheel odometry's heading is the least
+    trustworthy part in fast turns, and a scan's heading is rarely degenerate. Alone, on:
+    event 2 (gyro-fused odometry) 3.06 -> 2.55 cm, but MIT CSAIL 0.335 -> 0.517 deg, so
+    off."""
     refine_residual: str = "sqrt"
     """The refinement's residual per point: ``field``, ``1 - f`` (cost ``mean((1 - f)^2)``,
     quartic in the point's distance to its wall near it); ``sqrt``, ``sqrt(1 - f)`` (cost

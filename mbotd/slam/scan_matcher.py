@@ -218,7 +218,8 @@ def refine_pose(field: LikelihoodField, px: F64, py: F64, start: Pose2, p: Graph
     if prior_cov is None:
         var_xy = var_th = 0.0
     else:
-        var_xy = 0.5 * float(prior_cov[0, 0] + prior_cov[1, 1])
+        var_xy = 0.5 * float(prior_cov[0, 0] + prior_cov[1, 1]) if p.refine_odometry_prior \
+            else 0.0
         var_th = float(prior_cov[2, 2]) if p.refine_odometry_prior_heading else 0.0
     r = np.zeros(15, dtype=np.float64)
     it = refine(field.padded, field.origin_x, field.origin_y, field.resolution, px, py,
