@@ -301,10 +301,12 @@ class GraphParams:
     scans' range ended, and a point beyond that edge would be pulled back onto the mapped
     part of its wall (a bias along the direction of travel), so the points matched stay a
     margin inside it (the robot moves centimetres between scans)."""
-    insert_fill_max_gap_m: float = 0.0
+    insert_fill_max_gap_m: float = 0.25
     """Neighbouring returns closer than this (m) are joined when a scan is mapped into a
-    submap (a wall seen at a glancing angle is otherwise a dotted line); 0 disables. Off by
-    default: 0.25 m made MIT CSAIL worse (0.033 m / 0.51 deg against 0.032 m / 0.44 deg)."""
+    submap (a wall seen at a glancing angle is otherwise a dotted line); 0 disables. With
+    the quartic residual 0.25 m made MIT CSAIL worse (0.033 m / 0.51 deg against 0.032 m /
+    0.44 deg); with the square-root residual and ``refine_known_cells`` it does not (0.0276
+    m / 0.327 deg against 0.0278 / 0.335) and takes event 2 from 3.06 to 2.92 cm."""
     match_field: str = "pieces"
     """``cells``: the match field measures to occupied cell centres (flat along a wall, so a
     featureless corridor leaves the scan where odometry puts it); ``pieces``: to wall pieces
