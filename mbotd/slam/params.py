@@ -301,10 +301,12 @@ class GraphParams:
     scans' range ended, and a point beyond that edge would be pulled back onto the mapped
     part of its wall (a bias along the direction of travel), so the points matched stay a
     margin inside it (the robot moves centimetres between scans)."""
-    insert_fill_max_gap_m: float = 0.0
+    insert_fill_max_gap_m: float = 0.25
     """Neighbouring returns closer than this (m) are joined when a scan is mapped into a
-    submap (a wall seen at a glancing angle is otherwise a dotted line); 0 disables. Off by
-    default: 0.25 m made MIT CSAIL worse (0.033 m / 0.51 deg against 0.032 m / 0.44 deg)."""
+    submap (a wall seen at a glancing angle is otherwise a dotted line); 0 disables. With
+    the quartic residual 0.25 m made MIT CSAIL worse (0.033 m / 0.51 deg against 0.032 m /
+    0.44 deg); with the square-root residual and ``refine_known_cells`` it does not (0.0276
+    m / 0.327 deg against 0.0278 / 0.335) and takes event 2 from 3.06 to 2.92 cm."""
     match_field: str = "pieces"
     """``cells``: the match field measures to occupied cell centres (flat along a wall, so a
     featureless corridor leaves the scan where odometry puts it); ``pieces``: to wall pieces
@@ -346,6 +348,12 @@ class GraphParams:
     """...when its neighbours lie further apart than this many grid cells on average: a
     wall sampled more densely than the grid is mapped solid, and only a sparser one is a
     dotted line in the submap; 0 lets every straight piece slide."""
+    refine_known_cells: bool = True
+    """The front end refines a match with only the points on cells its submap has observed
+    (at the correlative search's optimum; the search uses every point): a point on a part of
+    a wall the submap has not mapped yet is otherwise pulled back onto the wall's mapped
+    end, and with the robot driving on, those pulls all turn the scan the same way (see
+    :func:`mbotd.slam.scan_matcher.match_scan`)."""
     refine_odometry_prior: bool = False
     """The front end's refinement is pulled to the odometry's prediction by odometry's own
     Gaussian (``odometry_sigma_*``, in the units of the match cost, see
@@ -356,8 +364,11 @@ class GraphParams:
     odometry is centimetres off where the scans are sure) and event 2 3.3 -> 3.8 cm, so
     off."""
     refine_odometry_prior_heading: bool = False
-    """...and its heading too (else ``refine_rotation_weight``): wheel odometry's heading is
-    the least trustworthy part in fast turns, and a scan's heading is rarely degenerate."""
+    """...its heading too (else ``refine_rotation_weight``; also without
+    ``refine_odometry_prior``, a heading prior alone): wheel odometry's heading is the least
+    trustworthy part in fast turns, and a scan's heading is rarely degenerate. Alone, on:
+    event 2 (gyro-fused odometry) 3.06 -> 2.55 cm, but MIT CSAIL 0.335 -> 0.517 deg, so
+    off."""
     refine_residual: str = "sqrt"
     """The refinement's residual per point: ``field``, ``1 - f`` (cost ``mean((1 - f)^2)``,
     quartic in the point's distance to its wall near it); ``sqrt``, ``sqrt(1 - f)`` (cost
