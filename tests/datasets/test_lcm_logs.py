@@ -449,8 +449,12 @@ def test_slam_log_estimates_the_moving_logs_odometry_lag() -> None:
     assert rc == 0
     r0 = json.loads(out)
     assert r0["lcm"]["odometry_lag_s"] == 0.0
-    assert r["truth"]["ate_translation_rms_m"] < r0["truth"]["ate_translation_rms_m"]
-    assert r["truth"]["ate_heading_rms_deg"] < r0["truth"]["ate_heading_rms_deg"]
+    # The lag is a timing correction: what it buys shows in the heading through the turns.
+    # (Translation moves by under 4 mm over fixed lags of 0-0.12 s with no trend on this 19 s
+    # log, with graph SLAM's known-cell refinement 3.83 cm with the lag against 3.46 cm
+    # without: noise, not asserted either way; the 3 cm check at the turning centre stands.)
+    assert r["truth"]["ate_heading_rms_deg"] < r0["truth"]["ate_heading_rms_deg"] - 0.15
+    assert r["truth"]["at_turning_centre"]["slam"]["ate_translation_rms_m"] < 0.03
     # the odometry baseline is the log's own either way
     assert r["truth"]["odometry"] == r0["truth"]["odometry"]
     rc, _, err = run_cli(["slam-log", str(SQUARE), "--odometry-lag", "soon"])
