@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mbotd.control.angles import turn_rate, wrap_angle, wrap_angles
 from mbotd.control.kinematics import saturate_keep_curvature
+from mbotd.control.path_kernels import arc_deviation
 from mbotd.control.pose_control import Pose
 
 #: Turns within this of ``sharp_turn`` count as not sharp: grid paths turn by exactly 45 degrees.
@@ -238,7 +239,16 @@ class PathFollower:
 
     def _arc_deviation(self, pose: Pose, carrot: NDArray[np.float64], seg_carrot: int) -> float:
         """How far the pursuit arc from ``pose`` to ``carrot`` strays from the path between
-        the robot's segment and the carrot's (the largest distance of points along it)."""
+        the robot's segment and the carrot's (the largest distance of points along it; one
+        kernel, :func:`~mbotd.control.path_kernels.arc_deviation`)."""
+        return float(arc_deviation(float(pose[0]), float(pose[1]), float(pose[2]),
+                                   float(carrot[0]), float(carrot[1]), _ARC_FRACTIONS,
+                                   self._pts, self._dir, self._len, max(self._seg - 1, 0),
+                                   int(seg_carrot)))
+
+    def _arc_deviation_reference(self, pose: Pose, carrot: NDArray[np.float64],
+                                 seg_carrot: int) -> float:
+        """The same in numpy operations: the kernel's reference in the tests."""
         dx, dy = carrot[0] - pose[0], carrot[1] - pose[1]
         c, s = math.cos(pose[2]), math.sin(pose[2])
         x_r, y_r = c * dx + s * dy, -s * dx + c * dy

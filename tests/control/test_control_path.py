@@ -246,3 +246,30 @@ def test_idle_and_bad_input() -> None:
         f.set_path([[0.0, math.nan], [1.0, 1.0]])
     with pytest.raises(ValueError):
         FollowerParams(rotate_until=1.2, rotate_above=1.0)
+
+
+def test_the_arc_kernel_is_the_numpy_arithmetic_bit_for_bit() -> None:
+    """The arc check runs every control period; its kernel must decide exactly as the numpy
+    arithmetic it replaced (the event figures were measured with that), on random grid paths
+    with 45-degree bends, poses near them and carrots along them."""
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(150):
+        m = int(rng.integers(3, 30))
+        ang = np.cumsum(rng.choice([-np.pi / 4, 0.0, 0.0, np.pi / 4], size=m))
+        pts = np.cumsum(np.column_stack((np.cos(ang), np.sin(ang))) * 0.05, axis=0)
+        f = PathFollower()
+        f.set_path(pts)
+        f._seg = int(rng.integers(0, len(pts) - 1))
+        for _ in range(10):
+            pose = (float(rng.normal(pts[f._seg, 0], 0.05)),
+                    float(rng.normal(pts[f._seg, 1], 0.05)), float(rng.uniform(-3.2, 3.2)))
+            k = int(rng.integers(f._seg, len(pts) - 1))
+            carrot = pts[k] + rng.uniform(0.0, 1.0) * (pts[k + 1] - pts[k])
+            assert f._arc_deviation(pose, carrot, k) == f._arc_deviation_reference(pose, carrot, k)
+            checked += 1
+    # dead ahead: the straight-line branch
+    f = PathFollower()
+    f.set_path(np.array([[0.0, 0.0], [1.0, 0.0]]))
+    assert f._arc_deviation((0.0, 0.02, 0.0), np.array([0.5, 0.02]), 0) == pytest.approx(0.02)
+    assert checked == 1500
