@@ -227,16 +227,6 @@ class PathFollower:
         k = min(max(k, 0), len(self._len) - 1)
         return np.asarray(self._pts[k] + self._dir[k] * (s - float(self._cum[k]))), k
 
-    def _distance_to_path(self, xy: NDArray[np.float64], first: int, last: int
-                          ) -> NDArray[np.float64]:
-        """Distance of each point of ``xy`` ((m, 2)) to segments ``first..last`` of the path."""
-        a = self._pts[first:last + 1]
-        u = self._dir[first:last + 1]
-        rel = xy[:, None, :] - a[None, :, :]
-        t = np.clip((rel * u[None]).sum(axis=2), 0.0, self._len[first:last + 1][None])
-        d = rel - t[:, :, None] * u[None]
-        return np.asarray(np.hypot(d[..., 0], d[..., 1]).min(axis=1))
-
     def _arc_deviation(self, pose: Pose, carrot: NDArray[np.float64], seg_carrot: int) -> float:
         """How far the pursuit arc from ``pose`` to ``carrot`` strays from the path between
         the robot's segment and the carrot's (the largest distance of points along it; one
@@ -245,24 +235,6 @@ class PathFollower:
                                    float(carrot[0]), float(carrot[1]), _ARC_FRACTIONS,
                                    self._pts, self._dir, self._len, max(self._seg - 1, 0),
                                    int(seg_carrot)))
-
-    def _arc_deviation_reference(self, pose: Pose, carrot: NDArray[np.float64],
-                                 seg_carrot: int) -> float:
-        """The same in numpy operations: the kernel's reference in the tests."""
-        dx, dy = carrot[0] - pose[0], carrot[1] - pose[1]
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        x_r, y_r = c * dx + s * dy, -s * dx + c * dy
-        l2 = x_r * x_r + y_r * y_r
-        f = _ARC_FRACTIONS
-        if l2 < 1e-12 or abs(y_r) < 1e-9:
-            px, py = f * x_r, f * y_r
-        else:
-            k = 2.0 * y_r / l2
-            bearing = math.atan2(y_r, x_r)
-            u = f * (2.0 * bearing / k)  # arc length to each sample (2 * bearing / k in all)
-            px, py = np.sin(k * u) / k, (1.0 - np.cos(k * u)) / k
-        xy = np.column_stack((pose[0] + c * px - s * py, pose[1] + s * px + c * py))
-        return float(self._distance_to_path(xy, max(self._seg - 1, 0), seg_carrot).max())
 
     def _carrot(self, pose: Pose, along: float
                 ) -> tuple[NDArray[np.float64], bool, NDArray[np.float64]]:

@@ -248,6 +248,31 @@ def test_idle_and_bad_input() -> None:
         FollowerParams(rotate_until=1.2, rotate_above=1.0)
 
 
+def _arc_deviation_numpy(f: PathFollower, pose: tuple[float, float, float],
+                         carrot: NDArray[np.float64], seg_carrot: int) -> float:
+    """The arc check as the follower computed it before its kernel, in numpy operations."""
+    dx, dy = carrot[0] - pose[0], carrot[1] - pose[1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    x_r, y_r = c * dx + s * dy, -s * dx + c * dy
+    l2 = x_r * x_r + y_r * y_r
+    frac = np.linspace(1.0 / 12.0, 1.0, 12)
+    if l2 < 1e-12 or abs(y_r) < 1e-9:
+        px, py = frac * x_r, frac * y_r
+    else:
+        k = 2.0 * y_r / l2
+        bearing = math.atan2(y_r, x_r)
+        u = frac * (2.0 * bearing / k)
+        px, py = np.sin(k * u) / k, (1.0 - np.cos(k * u)) / k
+    xy = np.column_stack((pose[0] + c * px - s * py, pose[1] + s * px + c * py))
+    first, last = max(f._seg - 1, 0), seg_carrot
+    a = f._pts[first:last + 1]
+    d_u = f._dir[first:last + 1]
+    rel = xy[:, None, :] - a[None, :, :]
+    t = np.clip((rel * d_u[None]).sum(axis=2), 0.0, f._len[first:last + 1][None])
+    d = rel - t[:, :, None] * d_u[None]
+    return float(np.hypot(d[..., 0], d[..., 1]).min(axis=1).max())
+
+
 def test_the_arc_kernel_is_the_numpy_arithmetic_bit_for_bit() -> None:
     """The arc check runs every control period; its kernel must decide exactly as the numpy
     arithmetic it replaced (the event figures were measured with that), on random grid paths
@@ -266,7 +291,7 @@ def test_the_arc_kernel_is_the_numpy_arithmetic_bit_for_bit() -> None:
                     float(rng.normal(pts[f._seg, 1], 0.05)), float(rng.uniform(-3.2, 3.2)))
             k = int(rng.integers(f._seg, len(pts) - 1))
             carrot = pts[k] + rng.uniform(0.0, 1.0) * (pts[k + 1] - pts[k])
-            assert f._arc_deviation(pose, carrot, k) == f._arc_deviation_reference(pose, carrot, k)
+            assert f._arc_deviation(pose, carrot, k) == _arc_deviation_numpy(f, pose, carrot, k)
             checked += 1
     # dead ahead: the straight-line branch
     f = PathFollower()
